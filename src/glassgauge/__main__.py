@@ -1,0 +1,7 @@
+"""``python -m glassgauge`` runs the command line."""
+
+import sys
+
+from glassgauge.cli import main
+
+sys.exit(main())

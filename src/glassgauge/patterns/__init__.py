@@ -1,0 +1,5 @@
+"""Reference-board patterns: specification, generation, decoding, calibration."""
+
+from glassgauge.patterns.spec import BoardPatternSpec
+
+__all__ = ["BoardPatternSpec"]
