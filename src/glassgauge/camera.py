@@ -45,6 +45,11 @@ __all__ = [
 F64 = NDArray[np.float64]
 
 
+def _is_real(value: object) -> bool:
+    # np.isfinite raises TypeError on strings and None: reject those first.
+    return not isinstance(value, bool) and isinstance(value, int | float | np.integer | np.floating)
+
+
 @dataclass(frozen=True)
 class Intrinsics:
     """Pinhole intrinsics with Brown-Conrady distortion.
@@ -76,14 +81,18 @@ class Intrinsics:
                 raise GlassgaugeError(f"Intrinsics.{name}: expected a positive integer, got {value!r}")
         for name in ("fx", "fy"):
             value = getattr(self, name)
-            if not np.isfinite(value) or value <= 0:
+            if not _is_real(value) or not np.isfinite(value) or value <= 0:
                 raise GlassgaugeError(
                     f"Intrinsics.{name}: expected a finite positive focal length, got {value!r}"
                 )
         for name in ("cx", "cy"):
-            if not np.isfinite(getattr(self, name)):
-                raise GlassgaugeError(f"Intrinsics.{name}: expected a finite value")
-        dist = tuple(float(d) for d in self.dist)
+            value = getattr(self, name)
+            if not _is_real(value) or not np.isfinite(value):
+                raise GlassgaugeError(f"Intrinsics.{name}: expected a finite value, got {value!r}")
+        try:
+            dist = tuple(float(d) for d in self.dist)
+        except (TypeError, ValueError):
+            dist = ()
         if len(dist) != 5 or not all(np.isfinite(dist)):
             raise GlassgaugeError(
                 f"Intrinsics.dist: expected 5 finite values (k1, k2, p1, p2, k3), got {self.dist!r}"
@@ -274,7 +283,7 @@ def pixels_to_rays(uv: ArrayLike, intr: Intrinsics) -> F64:
     uv = _as_xy(uv, "uv")
     xy_d = np.stack([(uv[..., 0] - intr.cx) / intr.fx, (uv[..., 1] - intr.cy) / intr.fy], axis=-1)
     xy = undistort_normalized(xy_d, intr)
-    rays = np.concatenate([xy, np.ones(xy.shape[:-1] + (1,))], axis=-1)
+    rays = np.concatenate([xy, np.ones((*xy.shape[:-1], 1))], axis=-1)
     return rays / np.linalg.norm(rays, axis=-1, keepdims=True)
 
 
@@ -385,6 +394,6 @@ def emitter_corrected_range(
     v = np.asarray(rays, dtype=np.float64)
     b = float(emitter_baseline_mm)
     if v.shape[-1] != 3 or v.shape[:-1] != d.shape:
-        raise GlassgaugeError(f"rays: expected shape {d.shape + (3,)}, got {v.shape}")
+        raise GlassgaugeError(f"rays: expected shape {(*d.shape, 3)}, got {v.shape}")
     with np.errstate(divide="ignore", invalid="ignore"):
         return (4.0 * d * d - b * b) / (4.0 * d - 2.0 * b * v[..., 0])

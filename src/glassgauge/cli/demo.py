@@ -1,0 +1,48 @@
+"""``glassgauge demo --out DIR``: simulate a built-in scene, measure it, write the report."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from glassgauge.cli._common import (
+    StagePrinter,
+    add_measure_options,
+    check_out_dir,
+    params_from_args,
+    write_and_report,
+)
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``demo`` subcommand."""
+    from glassgauge.simulate import SCENE_NAMES
+
+    parser = subparsers.add_parser(
+        "demo",
+        help="simulate the built-in 30 mm plate (or another scene) and measure it end to end",
+        description=(
+            "Simulate a complete Kinect v2 capture session of a built-in scene (with exact "
+            "ground truth), measure it as `glassgauge measure` would, and write the outputs "
+            "and report.html into --out. Lengths in mm."
+        ),
+    )
+    parser.add_argument(
+        "--scene", choices=tuple(SCENE_NAMES), default="plate30",
+        help="built-in scene (default: %(default)s)",
+    )
+    add_measure_options(parser)
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Execute ``glassgauge demo``."""
+    from glassgauge.pipeline import run_demo
+
+    check_out_dir(args.out, args.overwrite)
+    params = params_from_args(args)
+    printer = StagePrinter(args.quiet)
+    _, measurement = run_demo(
+        args.scene, params, seed=args.seed, on_stage=printer, progress=not args.quiet
+    )
+    return write_and_report(measurement, args.out, args.overwrite, printer)
