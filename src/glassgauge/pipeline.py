@@ -300,6 +300,7 @@ def measure(
         message=str(rec.message),
         position_determined=bool(rec.position_determined),
         position_source=str(rec.position_source),
+        position_std_mm=_finite_or_none(getattr(rec, "position_std_mm", None)),
         timings_s=dict(timer.timings),
         ground_truth_thickness_mm=gt_thickness,
         object_mask=object_mask,
@@ -308,6 +309,10 @@ def measure(
         source=source,
         versions={"glassgauge": __version__},
     )
+
+
+def _finite_or_none(value: float | None) -> float | None:
+    return None if value is None or not np.isfinite(value) else float(value)
 
 
 def _replace(obj: Any, **changes: Any) -> Any:

@@ -137,8 +137,8 @@ def write_and_report(measurement: Any, out: Path, overwrite: bool, printer: Stag
     print(line)
     print(f"report: {paths['report']}")
     if summary.get("pass") is False:
-        print(
-            f"OUT OF TOLERANCE: {100 * summary.get('failing_fraction', 0.0):.2f} % of the measured area fails"
-        )
+        fraction = summary.get("failing_fraction")
+        what = "nothing measured" if fraction is None else f"{100 * fraction:.2f} % of the measured area fails"
+        print(f"OUT OF TOLERANCE: {what}")
         return EXIT_OUT_OF_TOLERANCE
     return EXIT_OK
