@@ -19,6 +19,11 @@ from glassgauge.errors import GlassgaugeError
 
 #: Subcommand modules, in the order ``--help`` lists them.
 _SUBCOMMANDS: tuple[str, ...] = (
+    "demo",
+    "measure",
+    "patterns",
+    "patch",
+    "simulate",
 )
 
 EXIT_OK = 0
