@@ -29,20 +29,20 @@ class BoardPatternSpec:
     inverse : bool
         Whether every Gray-code image is followed by its inverse.
     phase_steps : int
-        Phase-shifted sinusoidal fringes per axis: 0 (none) or at least 3.
+        Phase-shifted sinusoidal fringes per axis: 0 (none) or 3 to 64.
     phase_period_stripes : int
         Fringe period in units of the finest Gray stripe width ``w``.
     white_black : bool
         Whether an all-white and an all-black frame come first.
     """
 
-    width_mm: float = 400.0
-    height_mm: float = 300.0
+    width_mm: float = 640.0
+    height_mm: float = 480.0
     bits_x: int = 7
     bits_y: int = 7
     inverse: bool = True
     phase_steps: int = 4
-    phase_period_stripes: int = 2
+    phase_period_stripes: int = 4
     white_black: bool = True
 
     def __post_init__(self) -> None:
@@ -55,8 +55,8 @@ class BoardPatternSpec:
             if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 12:
                 raise GlassgaugeError(f"BoardPatternSpec.{name}: expected an integer in 1..12, got {value!r}")
         ps = self.phase_steps
-        if isinstance(ps, bool) or not isinstance(ps, int) or not (ps == 0 or ps >= 3):
-            raise GlassgaugeError(f"BoardPatternSpec.phase_steps: expected 0 or an integer >= 3, got {ps!r}")
+        if isinstance(ps, bool) or not isinstance(ps, int) or not (ps == 0 or 3 <= ps <= 64):
+            raise GlassgaugeError(f"BoardPatternSpec.phase_steps: expected 0 or an integer in 3..64, got {ps!r}")
         pp = self.phase_period_stripes
         if isinstance(pp, bool) or not isinstance(pp, int) or pp < 1:
             raise GlassgaugeError(
