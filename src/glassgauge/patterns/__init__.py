@@ -1,5 +1,61 @@
-"""Reference-board patterns: specification, generation, decoding, calibration."""
+"""Reference-board patterns: specification, generation, decoding, calibration.
 
+- :func:`board_reflectance` defines what the board shows (:mod:`.render`);
+- :func:`render_pattern` and :func:`write_pattern_files` make images and a
+  printable sheet of it (:mod:`.files`);
+- :func:`decode_board` turns an IR stack into board coordinates per pixel
+  (:mod:`.decode`);
+- :func:`calibrate_board` finds a board position's plane and in-plane frame
+  from its reference capture, and :func:`board_points` maps decoded
+  coordinates to camera-frame points B1, B2 (:mod:`.board`).
+"""
+
+from glassgauge.patterns.board import (
+    BoardCalibration,
+    board_points,
+    calibrate_board,
+    fit_plane_robust,
+    pnp_board_pose,
+)
+from glassgauge.patterns.decode import BoardDecode, DecodeParams, decode_board
+from glassgauge.patterns.gray import binary_to_gray, boundary_bit, gray_bit, gray_to_binary
+from glassgauge.patterns.render import (
+    OUTSIDE_VALUE,
+    PatternName,
+    board_reflectance,
+    parse_pattern_name,
+    render_pattern,
+)
 from glassgauge.patterns.spec import BoardPatternSpec
 
-__all__ = ["BoardPatternSpec"]
+
+def __getattr__(name: str) -> object:
+    # Lazy: the file writer pulls in matplotlib, which decoding and simulation do not need.
+    if name == "write_pattern_files":
+        from glassgauge.patterns.files import write_pattern_files
+
+        return write_pattern_files
+    raise AttributeError(f"module 'glassgauge.patterns' has no attribute {name!r}")
+
+
+__all__ = [
+    "OUTSIDE_VALUE",
+    "BoardCalibration",
+    "BoardDecode",
+    "BoardPatternSpec",
+    "DecodeParams",
+    "PatternName",
+    "binary_to_gray",
+    "board_points",
+    "board_reflectance",
+    "boundary_bit",
+    "calibrate_board",
+    "decode_board",
+    "fit_plane_robust",
+    "gray_bit",
+    "gray_to_binary",
+    "parse_pattern_name",
+    "pnp_board_pose",
+    "render_pattern",
+    "write_pattern_files",
+]
