@@ -227,7 +227,7 @@ def measure(
 
     with timer.stage("depth"):
         path_mm, sigma_mm, _count = depth_stack_to_path(first.object.depth_mm, sensor)
-        depth_before = path_to_zdepth(path_mm, intr)
+        depth_before = np.asarray(path_to_zdepth(path_mm, intr), dtype=np.float64)
     with timer.stage("patching"):
         holes = detect_holes(depth_before, range_mm=sensor.valid_range_mm)
         if params.patcher == "none" or not holes.any():
@@ -244,7 +244,7 @@ def measure(
                 dtype=np.float64,
             )
         sigma_used = _hole_sigma(sigma_mm, holes) if params.patcher != "none" else sigma_mm
-        depth_after = path_to_zdepth(patched_path, intr)
+        depth_after = np.asarray(path_to_zdepth(patched_path, intr), dtype=np.float64)
     with timer.stage("light_paths"):
         paths = light_paths_from_capture(
             capture, object_path_mm=patched_path, object_sigma_mm=sigma_used

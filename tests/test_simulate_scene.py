@@ -1,0 +1,83 @@
+"""Scenes as data: built-ins, JSON round trip, validation."""
+
+import json
+
+import pytest
+
+from glassgauge.camera import KINECT_V2, pixels_to_rays
+from glassgauge.errors import GlassgaugeError
+from glassgauge.simulate import SCENE_NAMES, Scene, builtin_scene, load_scene, scale_intrinsics
+
+
+@pytest.mark.parametrize("name", SCENE_NAMES)
+def test_builtin_scenes_round_trip_json(name):
+    scene = builtin_scene(name)
+    assert scene.name == name
+    back = Scene.from_json(scene.to_json())
+    assert back == scene
+    assert back.to_dict() == scene.to_dict()
+
+
+def test_required_names_and_default():
+    assert {"plate30", "plate25", "wedge", "curved", "cylinder", "step"} <= set(SCENE_NAMES)
+    scene = builtin_scene()
+    assert scene.name == "plate30" and scene.object is not None
+    assert scene.object.thickness_mm == 30.0
+    assert 600 <= scene.object.pose.position_mm[2] <= 700
+    zs = [p.distance_mm for p in scene.positions]
+    assert len(zs) == 2 and zs[1] - zs[0] == pytest.approx(150.0)
+    assert scene.material.n == 1.5098 and scene.material.n_group == 1.5249
+
+
+def test_load_scene_file(tmp_path):
+    scene = builtin_scene("wedge").with_options(downsample=4, n_frames=3, noise=False)
+    path = tmp_path / "s.json"
+    path.write_text(scene.to_json())
+    assert load_scene(path) == scene
+    assert load_scene("wedge") == builtin_scene("wedge")
+    with pytest.raises(GlassgaugeError, match="json"):
+        load_scene(tmp_path / "missing.txt")
+    with pytest.raises(GlassgaugeError, match="cannot read"):
+        load_scene(tmp_path / "missing.json")
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "match"),
+    [
+        (("material", "n"), 0.9, "material.n"),
+        (("object", "kind"), "sphere", "object.kind"),
+        (("object", "thickness_mm"), 0.0, "thickness_mm"),
+        (("n_frames",), 0, "n_frames"),
+        (("depth_pattern",), "gx99", "depth_pattern"),
+        (("radiometry", "board_white"), 1.5, "board_white"),
+        (("sensor", "downsample"), 0, "downsample"),
+        (("noise", "enabled"), "yes", "noise.enabled"),
+        (("mount", "kind"), "clamp", "MountSpec.kind"),
+        (("unknown_key",), 1, "unknown field"),
+    ],
+)
+def test_bad_scene_values_name_the_field(path, value, match):
+    data = builtin_scene().to_dict()
+    target = data
+    for key in path[:-1]:
+        target = target[key]
+    target[path[-1]] = value
+    with pytest.raises(GlassgaugeError, match=match):
+        Scene.from_json(json.dumps(data))
+
+
+def test_single_position_refused():
+    data = builtin_scene().to_dict()
+    data["positions"] = data["positions"][:1]
+    with pytest.raises(GlassgaugeError, match="at least 2"):
+        Scene.from_dict(data)
+
+
+def test_scale_intrinsics_keeps_rays():
+    small = scale_intrinsics(KINECT_V2, 4)
+    assert small.shape == (106, 128)
+    # The centre of binned pixel (u', v') is the centre of the 4 x 4 block it bins.
+    uv_small = [[10.0, 20.0]]
+    uv_full = [[10 * 4 + 1.5, 20 * 4 + 1.5]]
+    assert pixels_to_rays(uv_small, small) == pytest.approx(pixels_to_rays(uv_full, KINECT_V2), abs=1e-12)
+    assert scale_intrinsics(KINECT_V2, 1) is KINECT_V2
