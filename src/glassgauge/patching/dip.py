@@ -1,0 +1,442 @@
+"""Hole patching with an untrained encoder-decoder CNN (Deep Image Prior).
+
+The paper's section 2.3 (eq. 10-11): with ``z`` a fixed input code and
+``f_theta`` a randomly initialised network,
+
+    theta* = argmin_theta  sum_p m(p) (f_theta(z)(p) - x0(p))^2 / sum_p m(p),
+    x* = f_theta*(z),
+
+where ``x0`` is the normalised depth map and ``m`` the valid-pixel mask: the
+loss never sees a hole pixel, and the network's structure is the only prior
+that decides what goes into the holes (Ulyanov et al., "Deep Image Prior").
+
+Architecture (the paper's, which is DIP's large-hole inpainting setting):
+six encoder levels of 16, 32, 64, 128, 128, 128 filters, each two 5 x 5
+convolutions (the first with stride 2 for downsampling), then six decoder
+levels of nearest-neighbour 2x upsampling, a 3 x 3 and a 1 x 1 convolution;
+batch norm and leaky ReLU (slope 0.2, eq. 12) after every convolution,
+reflection padding, no skip connections, a final 1 x 1 convolution. The input
+``z`` is a 2-channel meshgrid in [-1, 1] (plus, optionally, the IR guide and a
+classical fill as extra channels); DIP's input perturbation
+``z + N(0, sigma_z^2)`` is drawn afresh each step.
+
+Depth normalisation: ``x0 = 0.1 + 0.8 (d - d_lo) / (d_hi - d_lo)`` over the
+valid pixels of the fitted region, so the sigmoid output (paper mode) can
+reach every value; the output maps back to mm by the inverse.
+
+Hybrid mode (``base`` set): the network gets the classical fill ``b`` as an
+input channel and its (unbounded) output is a correction added to a smoothed
+copy of that fill, ``x = G_sigma * b + f_theta(z)``; the loss is unchanged.
+
+Sizes that are not a multiple of the network's stride ``s = 2^levels`` are
+reflection-padded (to at least ``(kernel_down // 2 + 1) s`` per side, so the
+deepest level exceeds its padding: 192 px for the paper's network); padded
+pixels are outside the loss and cropped away.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Literal
+
+import cv2
+import numpy as np
+import torch
+from numpy.typing import ArrayLike, NDArray
+from scipy import ndimage
+from torch import nn
+from tqdm.auto import tqdm
+
+from glassgauge.errors import GlassgaugeError
+from glassgauge.patching.classical import effective_holes, normalize_guide
+from glassgauge.patching.holes import as_depth_image
+from glassgauge.patching.params import DipParams
+
+__all__ = ["DipNet", "DipParams", "DipResult", "fit_dip", "patch_dip"]
+
+F32 = NDArray[np.float32]
+
+
+@dataclass(frozen=True)
+class DipResult:
+    """Output of :func:`fit_dip` on one region.
+
+    Attributes
+    ----------
+    output : ndarray of float32, shape (h, w)
+        Network output in the normalised units of the fitted target.
+    steps_run : int
+        Adam steps taken.
+    stopped_early : bool
+        Whether early stopping ended the fit.
+    best_step : int
+        Step whose output was returned.
+    loss_history : ndarray of float64, shape (steps_run,)
+        Masked MSE per step (normalised units).
+    seconds : float
+        Wall time of the fit.
+    state_dict : dict
+        Network weights at the end, for a warm start (``init_state``).
+    """
+
+    output: F32
+    steps_run: int
+    stopped_early: bool
+    best_step: int
+    loss_history: NDArray[np.float64]
+    seconds: float
+    state_dict: dict[str, torch.Tensor] = field(repr=False)
+
+
+def _conv(cin: int, cout: int, k: int, stride: int = 1) -> list[nn.Module]:
+    return [
+        nn.ReflectionPad2d(k // 2),
+        nn.Conv2d(cin, cout, k, stride=stride),
+        nn.BatchNorm2d(cout),
+        nn.LeakyReLU(0.2),
+    ]
+
+
+class DipNet(nn.Module):
+    """The paper's encoder-decoder without skip connections (module docstring).
+
+    Parameters
+    ----------
+    in_channels : int
+        Channels of the input code.
+    widths : sequence of int
+        Filters per level.
+    kernel_down, kernel_up : int
+        Encoder and decoder kernel sizes.
+    sigmoid : bool
+        Apply a sigmoid to the output (paper mode) or not (hybrid mode).
+
+    Notes
+    -----
+    Input ``(N, in_channels, H, W)`` with ``H, W`` multiples of ``2^len(widths)``;
+    output ``(N, 1, H, W)``.
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        widths: tuple[int, ...],
+        kernel_down: int,
+        kernel_up: int,
+        sigmoid: bool,
+    ) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        cin = in_channels
+        for w in widths:
+            layers += _conv(cin, w, kernel_down, stride=2) + _conv(w, w, kernel_down)
+            cin = w
+        for w in reversed(widths):
+            layers += [nn.Upsample(scale_factor=2, mode="nearest")]
+            layers += _conv(cin, w, kernel_up) + _conv(w, w, 1)
+            cin = w
+        layers += [nn.Conv2d(cin, 1, 1)]
+        if sigmoid:
+            layers += [nn.Sigmoid()]
+        self.body = nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Map the input code to one output channel of the same size."""
+        out: torch.Tensor = self.body(x)
+        return out
+
+
+def _resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise GlassgaugeError(f"DipParams.device: {name!r} requested but CUDA is not available")
+    return torch.device(name)
+
+
+def _meshgrid(h: int, w: int) -> NDArray[np.float32]:
+    yy, xx = np.meshgrid(np.linspace(-1.0, 1.0, h), np.linspace(-1.0, 1.0, w), indexing="ij")
+    return np.stack([xx, yy]).astype(np.float32)
+
+
+def fit_dip(
+    target: ArrayLike,
+    mask: ArrayLike,
+    *,
+    params: DipParams,
+    extra_inputs: ArrayLike | None = None,
+    base: ArrayLike | None = None,
+    init_state: dict[str, torch.Tensor] | None = None,
+) -> DipResult:
+    """Fit the untrained network to the valid pixels of one (normalised) region.
+
+    Minimises the masked loss of the module docstring with Adam.
+
+    Parameters
+    ----------
+    target : array_like, shape (h, w)
+        Normalised depth ``x0`` (any finite values where ``mask`` is False).
+    mask : array_like of bool, shape (h, w)
+        ``True`` where the pixel enters the loss (valid depth).
+    params : DipParams
+        Network and optimiser settings.
+    extra_inputs : array_like, shape (c, h, w), optional
+        Input channels added to the meshgrid (IR guide, base fill), each about [0, 1].
+    base : array_like, shape (h, w), optional
+        Hybrid mode: the output is ``base + f_theta(z)`` without sigmoid.
+    init_state : dict, optional
+        Weights to start from (warm start from a previous frame of the same size).
+
+    Returns
+    -------
+    DipResult
+        ``output`` holds the fitted map in the normalised units of ``target``
+        (the caller maps it back to mm).
+    """
+    t0 = time.perf_counter()
+    x0 = np.asarray(target, dtype=np.float32)
+    m = np.asarray(mask, dtype=bool)
+    if x0.ndim != 2 or m.shape != x0.shape:
+        raise GlassgaugeError(f"mask: expected shape {x0.shape}, got {m.shape}")
+    if not m.any():
+        raise GlassgaugeError("mask: no valid pixel to fit")
+    h, w = x0.shape
+    s = params.stride
+    min_size = _min_size(params)
+    ph, pw = _padded_side(h, s, min_size) - h, _padded_side(w, s, min_size) - w
+    pads = ((ph // 2, ph - ph // 2), (pw // 2, pw - pw // 2))
+    # Reflection needs pad < size; edge mode covers regions smaller than the padding.
+    mode: Literal["reflect", "edge"] = "reflect" if max(pads[0]) < h and max(pads[1]) < w else "edge"
+    chans = [_meshgrid(h, w)]
+    if extra_inputs is not None:
+        extra = np.asarray(extra_inputs, dtype=np.float32)
+        if extra.ndim != 3 or extra.shape[1:] != (h, w):
+            raise GlassgaugeError(f"extra_inputs: expected shape (c, {h}, {w}), got {extra.shape}")
+        chans.append(extra)
+    z_np = np.concatenate(chans)
+    z_np = np.stack([np.pad(c, pads, mode=mode) for c in z_np])
+    x0p = np.pad(np.where(m, x0, 0.0), pads, mode="constant")
+    mp = np.pad(m, pads, mode="constant")
+    hybrid = base is not None
+    basep = None if base is None else np.pad(np.asarray(base, dtype=np.float32), pads, mode=mode)
+
+    device = _resolve_device(params.device)
+    fmt = torch.channels_last if params.channels_last else torch.contiguous_format
+    with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+        torch.manual_seed(params.seed)
+        net = DipNet(z_np.shape[0], params.widths, params.kernel_down, params.kernel_up, sigmoid=not hybrid)
+    if init_state is not None:
+        net.load_state_dict(init_state)
+    net = net.to(device)
+    if params.channels_last:
+        net = net.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+    gen = torch.Generator(device=device)
+    gen.manual_seed(params.seed + 1)
+    z = torch.from_numpy(z_np)[None].to(device).contiguous(memory_format=fmt)
+    tgt = torch.from_numpy(x0p.astype(np.float32))[None, None].to(device)
+    msk = torch.from_numpy(mp.astype(np.float32))[None, None].to(device)
+    n_valid = msk.sum()
+    base_t = None if basep is None else torch.from_numpy(basep)[None, None].to(device)
+    hole_sel = torch.from_numpy(~mp)[None, None].to(device)
+    opt = torch.optim.Adam(net.parameters(), lr=params.lr)
+
+    window: deque[torch.Tensor] = deque(maxlen=params.es_window)
+    best_var = np.inf
+    best_step = 0
+    best_out: torch.Tensor | None = None
+    last_out: torch.Tensor | None = None
+    losses: list[float] = []
+    stopped = False
+    autocast = (
+        torch.autocast(device_type=device.type, dtype=torch.bfloat16)
+        if params.autocast_bf16
+        else contextlib.nullcontext()
+    )
+    bar = tqdm(total=params.steps, disable=not params.progress, desc="cnn patch", leave=False)
+    try:
+        for step in range(params.steps):
+            opt.zero_grad(set_to_none=True)
+            zin = z
+            if params.input_noise_std > 0:
+                noise = torch.randn(z.shape, generator=gen, device=device)
+                zin = z + params.input_noise_std * noise.contiguous(memory_format=fmt)
+            with autocast:
+                out = net(zin)
+            out = out.float()
+            if base_t is not None:
+                out = out + base_t
+            loss = (((out - tgt) * msk) ** 2).sum() / n_valid
+            loss.backward()
+            opt.step()
+            loss_val = float(loss.detach())
+            losses.append(loss_val)
+            last_out = out.detach()
+            bar.update(1)
+            bar.set_postfix(loss=f"{loss_val:.2e}")
+            if not params.early_stopping:
+                continue
+            window.append(last_out[hole_sel] if hole_sel.any() else last_out.flatten())
+            if len(window) == params.es_window:
+                stack = torch.stack(list(window))
+                var = float(stack.var(dim=0, unbiased=False).mean())
+                if var < best_var:
+                    best_var, best_step, best_out = var, step, last_out
+                elif step - best_step >= params.es_patience:
+                    stopped = True
+                    break
+    finally:
+        bar.close()
+    assert last_out is not None  # steps >= 1 is validated
+    final = best_out if (stopped and best_out is not None) else last_out
+    result_step = best_step if (stopped and best_out is not None) else len(losses) - 1
+    arr = final[0, 0].cpu().numpy()[pads[0][0] : pads[0][0] + h, pads[1][0] : pads[1][0] + w]
+    return DipResult(
+        output=np.ascontiguousarray(arr, dtype=np.float32),
+        steps_run=len(losses),
+        stopped_early=stopped,
+        best_step=result_step,
+        loss_history=np.asarray(losses, dtype=np.float64),
+        seconds=time.perf_counter() - t0,
+        state_dict={k: v.detach().cpu().clone() for k, v in net.state_dict().items()},
+    )
+
+
+def _min_size(params: DipParams) -> int:
+    """Smallest fitted side: the deepest level must exceed its reflection padding."""
+    return (params.kernel_down // 2 + 1) * params.stride
+
+
+def _padded_side(n: int, stride: int, min_size: int) -> int:
+    """Side length after padding to a multiple of ``stride`` and at least ``min_size``."""
+    return max(-(-n // stride) * stride, min_size)
+
+
+def _padded_area(h: int, w: int, stride: int, min_size: int) -> int:
+    return _padded_side(h, stride, min_size) * _padded_side(w, stride, min_size)
+
+
+def _crop_boxes(
+    holes: NDArray[np.bool_], margin: int | None, stride: int = 64, min_size: int = 192
+) -> list[tuple[slice, slice]]:
+    """Boxes around the holes grown by ``margin``, merged where they overlap.
+
+    Falls back to the full frame when the crops, padded to the network's
+    stride and minimum size, cover at least as many pixels as the padded frame.
+    """
+    h, w = holes.shape
+    if margin is None:
+        return [(slice(0, h), slice(0, w))]
+    boxes = [
+        [
+            max(r.start - margin, 0),
+            min(r.stop + margin, h),
+            max(c.start - margin, 0),
+            min(c.stop + margin, w),
+        ]
+        for r, c in ndimage.find_objects(ndimage.label(holes)[0])
+    ]
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(boxes)):
+            for j in range(i + 1, len(boxes)):
+                a, b = boxes[i], boxes[j]
+                if a[0] < b[1] and b[0] < a[1] and a[2] < b[3] and b[2] < a[3]:
+                    boxes[i] = [min(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), max(a[3], b[3])]
+                    del boxes[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    # One full-frame fit when it costs no more than the padded crops together.
+    if sum(_padded_area(b[1] - b[0], b[3] - b[2], stride, min_size) for b in boxes) >= _padded_area(
+        h, w, stride, min_size
+    ):
+        return [(slice(0, h), slice(0, w))]
+    return [(slice(b[0], b[1]), slice(b[2], b[3])) for b in boxes]
+
+
+def patch_dip(
+    depth_mm: ArrayLike,
+    holes: ArrayLike,
+    guide: ArrayLike | None = None,
+    *,
+    params: DipParams | None = None,
+    init_state: dict[str, torch.Tensor] | None = None,
+) -> F32:
+    """Fill the holes of a depth map with the untrained CNN.
+
+    Each crop region (see ``DipParams.crop_margin_px``) is normalised, fitted
+    with :func:`fit_dip` and mapped back to mm; hole pixels take the network's
+    output and valid pixels are returned bit-exact.
+
+    Parameters
+    ----------
+    depth_mm : array_like, shape (H, W)
+        Depth in mm; NaN, 0 and pixels in ``holes`` are holes.
+    holes : array_like of bool, shape (H, W)
+        Hole mask.
+    guide : array_like, shape (H, W), optional
+        IR amplitude image (an input channel when ``params.use_guide``).
+    params : DipParams, optional
+        Settings; defaults to ``DipParams()``.
+    init_state : dict, optional
+        Warm-start weights (only with a single fitted region of the same size).
+
+    Returns
+    -------
+    ndarray of float32, shape (H, W)
+    """
+    p = DipParams() if params is None else params
+    depth = as_depth_image(depth_mm)
+    hole = effective_holes(depth, holes)
+    if not hole.any():
+        return depth.copy()
+    gimg = normalize_guide(guide, depth.shape) if (guide is not None and p.use_guide) else None
+    base_full: NDArray[np.float64] | None = None
+    if p.base is not None:
+        from glassgauge.patching import METHODS  # the registry imports this module
+
+        if p.base not in METHODS or p.base.startswith("cnn"):
+            raise GlassgaugeError(f"DipParams.base: expected a classical method name, got {p.base!r}")
+        base_full = METHODS[p.base](depth, hole, guide).astype(np.float64)
+        if p.base_sigma_px > 0:
+            blurred = cv2.GaussianBlur(base_full, (0, 0), p.base_sigma_px, borderType=cv2.BORDER_REFLECT)
+            base_full = np.asarray(blurred, dtype=np.float64)
+    out = depth.copy()
+    for rs, cs in _crop_boxes(hole, p.crop_margin_px, p.stride, _min_size(p)):
+        sub = depth[rs, cs].astype(np.float64)
+        known = ~hole[rs, cs]
+        if not known.any():
+            raise GlassgaugeError("depth_mm: a hole region has no valid pixel around it; raise crop_margin_px")
+        lo, hi = float(sub[known].min()), float(sub[known].max())
+        span = hi - lo if hi > lo else 1.0
+
+        def norm(a: NDArray[np.float64], lo: float = lo, span: float = span) -> NDArray[np.float64]:
+            return 0.1 + 0.8 * (a - lo) / span
+
+        target = np.where(known, norm(sub), 0.0)
+        extra = []
+        if gimg is not None:
+            extra.append(gimg[rs, cs])
+        base = None
+        if base_full is not None:
+            base = norm(base_full[rs, cs])
+            extra.append(np.clip(base, -0.5, 1.5))
+        res = fit_dip(
+            target,
+            known,
+            params=p,
+            extra_inputs=np.stack(extra) if extra else None,
+            base=base,
+            init_state=init_state,
+        )
+        region = (res.output.astype(np.float64) - 0.1) / 0.8 * span + lo
+        sub_out = out[rs, cs]
+        sub_out[~known] = region[~known].astype(np.float32)
+    if not np.isfinite(out).all():
+        raise GlassgaugeError("CNN patching produced non-finite values; try a smaller lr")
+    return out

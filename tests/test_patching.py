@@ -1,0 +1,206 @@
+"""Hole detection, the classical fillers and the patch_depth registry."""
+
+import numpy as np
+import pytest
+
+from glassgauge.errors import GlassgaugeError
+from glassgauge.patching import METHODS, DipParams, detect_holes, patch_depth
+
+CLASSICAL = [m for m in METHODS if not m.startswith("cnn")]
+# Fillers whose estimate is a convex combination of known depths (no overshoot).
+CONVEX = ["median", "gaussian", "bilateral", "joint_bilateral", "fgs"]
+
+H, W = 64, 80
+
+
+def _grid():
+    return np.mgrid[0:H, 0:W].astype(np.float64)
+
+
+def _plane(slope_x=0.3, slope_y=0.2, z0=700.0):
+    y, x = _grid()
+    return (z0 + slope_x * x + slope_y * y).astype(np.float32)
+
+
+def _round_hole(cy=30, cx=40, r=8):
+    y, x = _grid()
+    return (y - cy) ** 2 + (x - cx) ** 2 < r**2
+
+
+def _guide():
+    _, x = _grid()
+    return (1000.0 + 5.0 * x).astype(np.float32)
+
+
+# ---------------------------------------------------------------- detect_holes
+
+
+def test_detect_holes_flags_invalid_values_and_range():
+    d = np.full((4, 5), 800.0, np.float32)
+    d[0, 0], d[0, 1], d[0, 2], d[0, 3] = 0.0, np.nan, np.inf, -5.0
+    d[1, 0], d[1, 1] = 400.0, 5000.0
+    holes = detect_holes(d)
+    expected = np.zeros_like(holes)
+    expected[0, :4] = True
+    expected[1, :2] = True
+    np.testing.assert_array_equal(holes, expected)
+    assert not detect_holes(d, range_mm=None)[1, :2].any()
+
+
+def test_detect_holes_uses_sensor_validity():
+    d = np.full((4, 5), 800.0, np.float32)
+    valid = np.ones((4, 5), bool)
+    valid[2, 3] = False
+    holes = detect_holes(d, valid=valid)
+    assert holes.sum() == 1 and holes[2, 3]
+
+
+def test_detect_holes_flying_pixel_and_dilation():
+    d = _plane()
+    d[20, 30] += 120.0  # a flying pixel between foreground and background
+    assert not detect_holes(_plane(), flying_threshold_mm=30.0).any()
+    holes = detect_holes(d, flying_threshold_mm=30.0)
+    assert holes.sum() == 1 and holes[20, 30]
+    grown = detect_holes(d, flying_threshold_mm=30.0, dilate_px=2)
+    assert grown.sum() == 25 and grown[18:23, 28:33].all()
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"valid": np.ones((3, 3), bool)},
+        {"valid": np.ones((H, W), np.uint8)},
+        {"range_mm": (900.0, 500.0)},
+        {"flying_threshold_mm": -1.0},
+        {"dilate_px": -1},
+    ],
+)
+def test_detect_holes_rejects_bad_parameters(kwargs):
+    with pytest.raises(GlassgaugeError):
+        detect_holes(_plane(), **kwargs)
+
+
+def test_detect_holes_rejects_non_image():
+    with pytest.raises(GlassgaugeError, match="depth_mm"):
+        detect_holes(np.zeros((2, 3, 4)))
+
+
+# ---------------------------------------------------------------- fillers
+
+
+@pytest.mark.parametrize("method", CLASSICAL)
+def test_no_holes_comes_back_unchanged(method):
+    d = _plane() + np.float32(0.123)
+    out = patch_depth(d, np.zeros((H, W), bool), method=method, guide=_guide())
+    assert out.dtype == np.float32 and out.shape == (H, W)
+    np.testing.assert_array_equal(out, d)
+
+
+@pytest.mark.parametrize("method", CLASSICAL)
+def test_valid_pixels_bit_exact_and_holes_filled(method):
+    rng = np.random.default_rng(1)
+    d = _plane() + rng.normal(0, 1.5, (H, W)).astype(np.float32)
+    holes = _round_hole() | _round_hole(10, 70, 5)
+    d[holes] = 0.0
+    out = patch_depth(d, holes, method=method, guide=_guide())
+    assert out.dtype == np.float32
+    np.testing.assert_array_equal(out[~holes], d[~holes])
+    assert np.isfinite(out).all()
+    assert (out[holes] > 600).all()  # no zero leaked in
+
+
+@pytest.mark.parametrize("method", CLASSICAL)
+def test_constant_map_filled_with_the_constant(method):
+    d = np.full((H, W), 812.5, np.float32)
+    holes = _round_hole(r=12)
+    d[holes] = np.nan
+    out = patch_depth(d, holes, method=method, guide=_guide())
+    np.testing.assert_allclose(out[holes], 812.5, atol=1e-3)
+
+
+@pytest.mark.parametrize("method", CLASSICAL)
+def test_plane_filled_within_tolerance(method):
+    # Biharmonic reproduces planes exactly; the others extrapolate from the hole border,
+    # so their error is bounded by about the slope (0.36 mm/px) times the hole radius.
+    truth = _plane()
+    radius = 8
+    holes = _round_hole(r=radius)
+    d = truth.copy()
+    d[holes] = np.nan
+    out = patch_depth(d, holes, method=method, guide=_guide())
+    tol_mm = 1e-3 if method == "biharmonic" else 1.25 * np.hypot(0.3, 0.2) * radius
+    assert np.abs(out[holes] - truth[holes]).max() < tol_mm
+
+
+@pytest.mark.parametrize("method", CONVEX)
+def test_convex_fillers_stay_within_valid_range(method):
+    rng = np.random.default_rng(2)
+    d = (750.0 + rng.normal(0, 3.0, (H, W))).astype(np.float32)
+    holes = _round_hole(r=15)
+    d[holes] = 0.0
+    out = patch_depth(d, holes, method=method, guide=_guide())
+    lo, hi = d[~holes].min(), d[~holes].max()
+    assert (out[holes] >= lo - 1e-3).all() and (out[holes] <= hi + 1e-3).all()
+
+
+@pytest.mark.parametrize("method", CLASSICAL)
+def test_nan_and_inf_are_holes_even_outside_the_mask(method):
+    d = _plane()
+    d[5, 5], d[40, 60] = np.nan, np.inf
+    out = patch_depth(d, np.zeros((H, W), bool), method=method, guide=_guide())
+    assert np.isfinite(out).all()
+    assert abs(out[5, 5] - _plane()[5, 5]) < 2.0
+
+
+@pytest.mark.parametrize("method", CLASSICAL)
+def test_all_holes_raise(method):
+    d = np.full((H, W), np.nan, np.float32)
+    with pytest.raises(GlassgaugeError, match="every pixel is a hole"):
+        patch_depth(d, np.zeros((H, W), bool), method=method, guide=_guide())
+
+
+def test_joint_bilateral_follows_the_guide_edge():
+    # A 15 mm depth step with the IR guide stepping at the same column.
+    y, x = _grid()
+    truth = np.where(x < 40, 700.0, 715.0).astype(np.float32)
+    guide = np.where(x < 40, 1000.0, 850.0).astype(np.float32)
+    holes = (np.abs(x - 40) < 6) & (np.abs(y - 32) < 10)
+    d = truth.copy()
+    d[holes] = np.nan
+    err = {
+        m: np.sqrt(np.mean((patch_depth(d, holes, method=m, guide=guide)[holes] - truth[holes]) ** 2))
+        for m in ("gaussian", "joint_bilateral")
+    }
+    assert err["joint_bilateral"] < 0.2 * err["gaussian"]
+
+
+def test_even_median_window_anchor():
+    # A hole pixel with known left/up neighbours only in a 4x4 window spanning offsets -2..1.
+    d = np.arange(H * W, dtype=np.float32).reshape(H, W) + 1000
+    holes = np.zeros((H, W), bool)
+    holes[30, 40] = True
+    out = patch_depth(d, holes, method="median")
+    window = d[28:32, 38:42].astype(np.float64).ravel()
+    window = window[window != d[30, 40]]
+    assert out[30, 40] == pytest.approx(np.median(window))
+
+
+def test_patch_depth_rejects_bad_input():
+    d = _plane()
+    holes = _round_hole()
+    with pytest.raises(GlassgaugeError, match="method"):
+        patch_depth(d, holes, method="nope")
+    with pytest.raises(GlassgaugeError, match="params"):
+        patch_depth(d, holes, method="median", params={"radius": 3})
+    with pytest.raises(GlassgaugeError, match="params"):
+        patch_depth(d, holes, method="median", params=DipParams(steps=1))
+    with pytest.raises(GlassgaugeError, match="size"):
+        patch_depth(d, holes, method="median", params={"size": 0})
+    with pytest.raises(GlassgaugeError, match="guide"):
+        patch_depth(d, holes, method="joint_bilateral")
+    with pytest.raises(GlassgaugeError, match="guide"):
+        patch_depth(d, holes, method="fgs", guide=np.ones((3, 3)))
+    with pytest.raises(GlassgaugeError, match="holes"):
+        patch_depth(d, holes.astype(np.uint8), method="telea")
+    with pytest.raises(GlassgaugeError, match="holes"):
+        patch_depth(d, holes[:10], method="telea")
