@@ -1,0 +1,95 @@
+"""Depth preparation: frame averaging with invalid pixels excluded, z-depth to path.
+
+A sensor writes 0 (or NaN, negative, infinite) for invalid depth. Averaging
+``N`` frames per condition keeps, per pixel, the mean over the valid frames,
+their sample standard deviation and their count; the standard uncertainty of
+the mean is ``std / sqrt(count)``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from glassgauge.errors import GlassgaugeError
+
+__all__ = ["depth_stack_to_path", "prepare_depth"]
+
+F64 = NDArray[np.float64]
+
+
+def prepare_depth(stack: ArrayLike, *, min_count: int = 1) -> tuple[F64, F64, NDArray[np.int64]]:
+    """Per-pixel mean, standard deviation and count of the valid frames.
+
+    For the ``c`` valid samples ``z_k`` of a pixel::
+
+        mean = sum z_k / c,   std = sqrt( sum (z_k - mean)^2 / (c - 1) )
+
+    Parameters
+    ----------
+    stack : array_like, shape (N, H, W)
+        Depth frames; values ``<= 0``, NaN or infinite are invalid.
+    min_count : int
+        Pixels with fewer valid frames are NaN in ``mean`` and ``std``.
+
+    Returns
+    -------
+    mean : ndarray, shape (H, W), float64
+        Mean of the valid frames, NaN where ``count < min_count``.
+    std : ndarray, shape (H, W), float64
+        Sample standard deviation (``ddof=1``); NaN where ``count < 2``.
+    count : ndarray, shape (H, W), int64
+        Number of valid frames.
+    """
+    z = np.asarray(stack, dtype=np.float64)
+    if z.ndim != 3:
+        raise GlassgaugeError(f"depth stack: expected shape (N, H, W), got {z.shape}")
+    if z.shape[0] < 1:
+        raise GlassgaugeError("depth stack: expected at least one frame, got 0")
+    if isinstance(min_count, bool) or not isinstance(min_count, int) or min_count < 1:
+        raise GlassgaugeError(f"min_count: expected a positive integer, got {min_count!r}")
+    ok = np.isfinite(z) & (z > 0)
+    count = ok.sum(axis=0).astype(np.int64)
+    zz = np.where(ok, z, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = zz.sum(axis=0) / count
+        dev = np.where(ok, z - mean, 0.0)
+        std = np.sqrt((dev * dev).sum(axis=0) / (count - 1))
+    mean = np.where(count >= min_count, mean, np.nan)
+    std = np.where((count >= 2) & (count >= min_count), std, np.nan)
+    return mean, std, count
+
+
+def depth_stack_to_path(stack: ArrayLike, sensor: Any) -> tuple[F64, F64, NDArray[np.int64]]:
+    """Average a depth stack as path length, with the uncertainty of the mean.
+
+    Every frame goes through :func:`glassgauge.capture.depth_to_path_mm`
+    (z-depth to range, emitter offset where uncorrected), then
+    :func:`prepare_depth` averages the valid ones.
+
+    Parameters
+    ----------
+    stack : array_like, shape (N, H, W)
+        Depth frames as the sensor wrote them (0 = invalid).
+    sensor : SensorInfo
+        Depth convention, intrinsics and emitter baseline.
+
+    Returns
+    -------
+    path_mm : ndarray, shape (H, W)
+        Mean one-way path length, NaN where no frame is valid.
+    sigma_mm : ndarray, shape (H, W)
+        Standard uncertainty of the mean, ``std / sqrt(count)``, mm (NaN with
+        fewer than 2 valid frames).
+    count : ndarray, shape (H, W)
+        Valid frames per pixel.
+    """
+    from glassgauge.capture import depth_to_path_mm
+
+    path = depth_to_path_mm(stack, sensor)
+    mean, std, count = prepare_depth(path)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sigma = std / np.sqrt(count)
+    return mean, sigma, count

@@ -1,0 +1,148 @@
+"""Refractive index from a region of known thickness (the paper's named limitation).
+
+The ToF data of a locally plane-parallel plate fix the excess path
+``E = n_g sqrt(w^2 + delta^2) - w``: thickness and group index enter together,
+so one of them must be known. Given a region of known thickness ``T_k`` the
+group index solves::
+
+    mean_{region} T(n_g; o, E) = T_k          (T: the plate closed form)
+
+with the linear quantities averaged over a window first and the phase index
+tied to it by ``n = n_g - dispersion`` (refraction only changes the direction
+inside the glass, a second-order effect on ``T``). Its uncertainty is
+``sigma_n_g = sigma(mean T) / |d mean T / d n_g|``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy.optimize import brentq
+
+from glassgauge.errors import GlassgaugeError
+from glassgauge.reconstruct.closed_form import plate_closed_form_from_offsets
+from glassgauge.reconstruct.filters import masked_box_mean
+from glassgauge.reconstruct.paths import LightPaths
+from glassgauge.reconstruct.result import SolverParams
+from glassgauge.reconstruct.solver_default import clean_mask, closed_form_sigma, fit_plane
+
+__all__ = ["IndexEstimate", "estimate_index"]
+
+
+@dataclass(frozen=True)
+class IndexEstimate:
+    """Estimated indices.
+
+    Attributes
+    ----------
+    n_group : float
+        Group index ``n_g``.
+    n_group_std : float
+        Its standard uncertainty.
+    n : float
+        Phase index, ``n_g - dispersion``.
+    pixels : int
+        Pixels of the known region used.
+    """
+
+    n_group: float
+    n_group_std: float
+    n: float
+    pixels: int
+
+
+def estimate_index(
+    light_paths: LightPaths,
+    known_thickness_mm: float,
+    known_region: ArrayLike,
+    *,
+    window: int = 9,
+    dispersion: float = 0.0151,
+    noise_correlation_px: float = 1.0,
+    params: SolverParams | None = None,
+) -> IndexEstimate:
+    """Group index from a region of known thickness (module docstring).
+
+    Parameters
+    ----------
+    light_paths : LightPaths
+        Per-pixel data.
+    known_thickness_mm : float
+        Thickness of the region, mm, > 0.
+    known_region : array_like of bool, shape (H, W)
+        Pixels of known thickness (at least 10 valid).
+    window : int
+        Odd averaging window for the linear quantities, pixels.
+    dispersion : float
+        ``n_g - n``, >= 0.
+    noise_correlation_px : float
+        Correlation length of the board noise, pixels.
+    params : SolverParams, optional
+        Cleaning of the mask (holes, outliers) as in the solver; default
+        ``SolverParams(window=window)``.
+
+    Returns
+    -------
+    IndexEstimate
+    """
+    if not np.isfinite(known_thickness_mm) or known_thickness_mm <= 0:
+        raise GlassgaugeError(f"known_thickness_mm: expected a positive thickness, got {known_thickness_mm!r}")
+    region = np.asarray(known_region, dtype=bool)
+    if region.shape != light_paths.shape:
+        raise GlassgaugeError(f"known_region: expected shape {light_paths.shape}, got {region.shape}")
+    lp = light_paths
+    m = region & lp.valid
+    if m.sum() < 10:
+        raise GlassgaugeError(f"known_region: expected at least 10 valid pixels, got {int(m.sum())}")
+    v1 = lp.rays
+    p = np.einsum("...i,...i->...", lp.board1_mm, v1)
+    o = lp.board1_mm - p[..., None] * v1
+    e = lp.path_mm - p
+    params = SolverParams(window=window) if params is None else params
+    # Outliers are relative: a nominal index is enough to find them.
+    nominal = plate_closed_form_from_offsets(v1, o, e, 1.5, 1.5 + dispersion).thickness_mm
+    m = clean_mask(m, nominal, e, lp.path_mm, params)
+    if m.sum() < 10:
+        raise GlassgaugeError(f"known_region: fewer than 10 clean pixels left, got {int(m.sum())}")
+    stack = np.concatenate([o, e[..., None]], axis=-1)
+    sm, _ = masked_box_mean(stack, m, window)
+    o_s, e_s = sm[..., :3], sm[..., 3]
+
+    def mean_thickness(n_g: float) -> float:
+        cf = plate_closed_form_from_offsets(v1, o_s, e_s, max(n_g - dispersion, 1.0 + 1e-9), n_g)
+        t = cf.thickness_mm[m]
+        return float(np.mean(t[np.isfinite(t)])) if np.isfinite(t).any() else np.nan
+
+    def f(n_g: float) -> float:
+        return mean_thickness(n_g) - known_thickness_mm
+
+    lo, hi = 1.0 + dispersion + 1e-3, 4.0
+    f_lo, f_hi = f(lo), f(hi)
+    if not (np.isfinite(f_lo) and np.isfinite(f_hi) and f_lo * f_hi < 0):
+        raise GlassgaugeError(
+            f"known_thickness_mm={known_thickness_mm}: no group index in ({lo:.3f}, {hi}) gives "
+            "this thickness over known_region"
+        )
+    n_g = float(brentq(f, lo, hi, xtol=1e-10))
+    h = 1e-4
+    slope = (mean_thickness(n_g + h) - mean_thickness(n_g - h)) / (2 * h)
+    normal, _, _ = fit_plane(lp.board1_mm[lp.valid])
+    sig = closed_form_sigma(
+        v1, o, e, n_g - dispersion, n_g,
+        var_path_mm2=lp.sigma_path_mm**2,
+        var_board_mm2=lp.sigma_board_mm[0] ** 2,
+        board_normal=normal,
+    )
+    good = m & np.isfinite(sig)
+    # Mean of independent pixels; the board floor does not average down.
+    var_mean = float(np.mean(sig[good] ** 2)) * noise_correlation_px**2 / int(good.sum())
+    floor = closed_form_sigma(
+        v1, o, e, n_g - dispersion, n_g,
+        var_path_mm2=np.zeros(lp.shape), var_board_mm2=np.zeros(lp.shape),
+        board_normal=normal, floor_mm=lp.sigma_board_floor_mm,
+    )
+    var_mean += float(np.mean(floor[good])) ** 2
+    std = float(np.sqrt(var_mean) / abs(slope)) if slope != 0 else float("inf")
+    return IndexEstimate(n_group=n_g, n_group_std=std, n=n_g - dispersion, pixels=int(m.sum()))

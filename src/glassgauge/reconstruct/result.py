@@ -1,0 +1,209 @@
+"""Parameters and result of a reconstruction."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from glassgauge.errors import GlassgaugeError
+
+__all__ = ["Reconstruction", "SolverParams"]
+
+F64 = NDArray[np.float64]
+Mask = NDArray[np.bool_]
+
+_SOLVERS = ("default", "paper")
+_CUES = ("auto", "mount", "distance", "data", "none")
+_EXIT = ("auto", "parallel", "measured")
+
+
+@dataclass(frozen=True)
+class SolverParams:
+    """How to reconstruct (docs/solver.md explains every weight).
+
+    Parameters
+    ----------
+    solver : {"default", "paper"}
+        ``default``: the project's solver (regularised linear quantities,
+        closed-form start, front-normal integration, explicit position mode).
+        ``paper``: the paper's back-surface normal consistency, eq. 4 + 9,
+        with L-BFGS.
+    window : int
+        Odd width (pixels) of the window over which the linear quantities
+        (offset vector, excess path, exit direction) are averaged; 1 = none.
+    edge_jump_mm : float
+        A thickness step larger than this between pixels two apart separates
+        regions that the window does not mix; ``inf`` disables.
+    exit_direction : {"auto", "parallel", "measured"}
+        ``parallel`` assumes a locally plane-parallel object (exit ray parallel
+        to ``V1``, ``V2`` unused); ``measured`` uses the fitted ``V2``;
+        ``auto`` uses ``V2`` only where its deviation from ``V1`` is
+        significant against its noise.
+    position_cue : {"auto", "mount", "distance", "data", "none"}
+        What fixes the global position mode. ``mount``: plane fit to the
+        depth of the opaque mount pixels (``LightPaths.mount``), a plane that
+        contains or touches the front surface; ``distance``: ``distance_mm``
+        is the median front-surface range; ``data``: the normal consistency
+        alone (non-plane-parallel objects only; weak: claimed only when its
+        standard uncertainty is below ``position_tol_mm``); ``none``: the
+        position is reported undetermined. ``auto``: mount if given, then
+        distance if given, else ``none``.
+    distance_mm : float or None
+        Median range of the front surface along the rays, mm (for
+        ``position_cue="distance"``).
+    position_tol_mm : float
+        The data determine the position when its standard uncertainty is
+        below this, mm.
+    rim_px : int
+        Width (pixels) of the rim of object pixels next to the mount used by
+        the mount cue.
+    iterations : int
+        Outer iterations of the default solver (per level).
+    levels : int
+        Coarse-to-fine levels of the default solver (stride ``2**k``).
+    tol : float
+        Relative change of the front range that ends the iterations.
+    paper_lambda : float
+        Weight of the paper's neighbour term (eq. 9) in mm^-2.
+    paper_iterations : int
+        L-BFGS iterations of the paper solver.
+    index_dispersion : float
+        ``n_g - n`` assumed when only one index is estimated (N-BK7 at
+        850 nm: 0.0151).
+    noise_correlation_px : float
+        Correlation length of the board-point noise in pixels; the window's
+        effective number of independent samples is divided by its square.
+    outlier_k : float
+        Pixels whose per-pixel closed-form thickness differs from the 5 x 5
+        median by more than ``outlier_k`` robust sigmas are dropped before
+        averaging (mixed returns at edges, flying pixels); only when
+        ``window > 1``.
+    mount_touch_mm : float
+        With the mount cue and a non-plane-parallel object, the front pixels
+        within this distance of the plane's closest approach are pinned to the
+        mount plane (the plane touches a lens at its vertex), mm.
+    outlier_size_px : int
+        Width of the median window of the outlier test, pixels (odd).
+    hole_margin_px : int
+        Pixels this close to a depth hole (NaN ``D``) are not measured: their
+        phase mixes with the hole's saturated specular return. 0 disables.
+    """
+
+    solver: str = "default"
+    window: int = 9
+    edge_jump_mm: float = 0.6
+    exit_direction: str = "auto"
+    position_cue: str = "auto"
+    distance_mm: float | None = None
+    position_tol_mm: float = 1.0
+    rim_px: int = 4
+    iterations: int = 8
+    levels: int = 3
+    tol: float = 1e-10
+    paper_lambda: float = 1e-3
+    paper_iterations: int = 300
+    index_dispersion: float = 0.0151
+    noise_correlation_px: float = 1.0
+    outlier_k: float = 6.0
+    outlier_size_px: int = 9
+    mount_touch_mm: float = 0.3
+    hole_margin_px: int = 3
+
+    def __post_init__(self) -> None:
+        choices = (("solver", _SOLVERS), ("position_cue", _CUES), ("exit_direction", _EXIT))
+        for name, allowed in choices:
+            if getattr(self, name) not in allowed:
+                raise GlassgaugeError(
+                    f"SolverParams.{name}: expected one of {allowed}, got {getattr(self, name)!r}"
+                )
+        ints = ("window", "rim_px", "iterations", "levels", "paper_iterations", "outlier_size_px")
+        for name in ints:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise GlassgaugeError(f"SolverParams.{name}: expected a positive integer, got {value!r}")
+        hm = self.hole_margin_px
+        if isinstance(hm, bool) or not isinstance(hm, int) or hm < 0:
+            raise GlassgaugeError(f"SolverParams.hole_margin_px: expected an integer >= 0, got {hm!r}")
+        if self.window % 2 == 0:
+            raise GlassgaugeError(f"SolverParams.window: expected an odd width, got {self.window}")
+        positive = (
+            "edge_jump_mm", "position_tol_mm", "tol", "noise_correlation_px", "outlier_k", "mount_touch_mm",
+        )
+        for name in positive:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
+                raise GlassgaugeError(f"SolverParams.{name}: expected a positive number, got {value!r}")
+        for name in ("paper_lambda", "index_dispersion"):
+            value = getattr(self, name)
+            if not isinstance(value, int | float) or not np.isfinite(value) or value < 0:
+                raise GlassgaugeError(f"SolverParams.{name}: expected a number >= 0, got {value!r}")
+        if self.distance_mm is not None and not (np.isfinite(self.distance_mm) and self.distance_mm > 0):
+            raise GlassgaugeError(
+                f"SolverParams.distance_mm: expected a positive distance in mm, got {self.distance_mm!r}"
+            )
+        if self.position_cue == "distance" and self.distance_mm is None:
+            raise GlassgaugeError("SolverParams.distance_mm: required when position_cue='distance'")
+
+
+@dataclass(frozen=True, eq=False)
+class Reconstruction:
+    """Surfaces, normals and thickness of a transparent object.
+
+    Attributes
+    ----------
+    front_mm, back_mm : ndarray, shape (H, W, 3)
+        Front (``A1``) and back (``A2``) surface points per pixel, mm; NaN
+        where not measured. Undetermined position: see ``position_determined``.
+    front_normal, back_normal : ndarray, shape (H, W, 3)
+        Unit surface normals (towards the camera).
+    thickness_mm : ndarray, shape (H, W)
+        Distance from the front surface along its normal to the back surface,
+        mm (physics.md section 6); NaN where not measured.
+    uncertainty_mm : ndarray, shape (H, W)
+        Standard uncertainty of ``thickness_mm`` from depth and board-point
+        noise, mm.
+    valid : ndarray of bool, shape (H, W)
+        Where ``thickness_mm`` is a measurement.
+    n, n_group : float
+        Phase and group index used (estimated when ``n_std > 0``).
+    n_std : float
+        Standard uncertainty of the estimated index (0 when given).
+    position_determined : bool
+        Whether the distance of the object along the rays is measured.
+    position_source : str
+        ``"mount"``, ``"distance"``, ``"data"`` or ``"undetermined"``.
+    position_std_mm : float
+        Standard uncertainty of the median front range (NaN if undetermined).
+    converged : bool
+        Whether the solver met its tolerance.
+    message : str
+        What happened, in words.
+    solver : str
+        ``"default"`` or ``"paper"``.
+    iterations : int
+        Iterations used.
+    extra : dict
+        Diagnostics (exit mode, timings, energies).
+    """
+
+    front_mm: F64
+    back_mm: F64
+    front_normal: F64
+    back_normal: F64
+    thickness_mm: F64
+    uncertainty_mm: F64
+    valid: Mask
+    n: float
+    n_group: float
+    n_std: float
+    position_determined: bool
+    position_source: str
+    position_std_mm: float
+    converged: bool
+    message: str
+    solver: str
+    iterations: int
+    extra: dict[str, Any] = field(default_factory=dict)

@@ -1,0 +1,221 @@
+"""The paper's solver: back-surface normal consistency with L-BFGS (eq. 4 and 9).
+
+Unknown per pixel: ``t = |A2B1|``. With the corrected eq. 7 the front range
+``s(t)`` follows, ``A1 = s V1``, ``A2 = B1 - t V2``, ``u = normalize(A2 - A1)``
+and the back Snell normal ``SN = normalize(n u - V2)`` (eq. 2, sign aside).
+The geometric normal ``N`` is the normalised cross product of the forward
+differences of the ``A2`` map (eq. 3). Our reading of eq. 9 takes ``d_i`` as
+the unknown back-surface depth ``t_i`` (the paper: "|A2B1| corresponds to the
+depth data of the rear surface"), so the energy is::
+
+    J(t) = sum_i |SN_i - N_i|^2 + lambda sum_i sum_{i' in N4(i)} (t_i - t_i')^2
+
+with both normals oriented towards the camera. It is minimised with L-BFGS
+(torch, analytic gradients by automatic differentiation) from a constant
+start, on the raw data (the paper does not regularise ``B1``, ``B2``).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from glassgauge.errors import GlassgaugeError
+from glassgauge.reconstruct.closed_form import plate_closed_form
+from glassgauge.reconstruct.paths import LightPaths
+from glassgauge.reconstruct.result import Reconstruction, SolverParams
+from glassgauge.reconstruct.solver_default import closed_form_sigma, fit_plane
+from glassgauge.reconstruct.surfaces import thickness_along_normal
+
+__all__ = ["paper_energy", "solve_paper"]
+
+#: Gradient tolerance on the mean energy, per unknown (mm^-1).
+_GRAD_TOL = 1e-9
+
+
+def _t(a: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float64))
+
+
+def _unit(a: torch.Tensor) -> torch.Tensor:
+    return a / torch.linalg.vector_norm(a, dim=-1, keepdim=True).clamp_min(1e-300)
+
+
+def _front_range(
+    t: torch.Tensor, v1: torch.Tensor, b1: torch.Tensor, v2: torch.Tensor, d: torch.Tensor, n_g: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Corrected eq. 7 (minus root, stable form); returns s, A2 and the feasible mask."""
+    a2 = b1 - t[..., None] * v2
+    ell = d - t
+    n2 = n_g * n_g
+    b = n2 * (a2 * v1).sum(-1) - ell
+    c = n2 * (a2 * a2).sum(-1) - ell * ell
+    disc = b * b - (n2 - 1.0) * c
+    ok = (disc > 0) & (b > 0)
+    root = torch.sqrt(torch.where(ok, disc, torch.ones_like(disc)))
+    s = c / torch.where(ok, b + root, torch.ones_like(b))
+    ok = ok & (s > 0) & (s < ell)
+    return s, a2, ok
+
+
+def paper_energy(
+    t: torch.Tensor,
+    v1: torch.Tensor,
+    b1: torch.Tensor,
+    v2: torch.Tensor,
+    d: torch.Tensor,
+    mask: torch.Tensor,
+    n: float,
+    n_g: float,
+    lam: float,
+) -> torch.Tensor:
+    """The paper's energy ``J(t)`` of the module docstring (torch, differentiable).
+
+    Parameters
+    ----------
+    t : Tensor, shape (H, W)
+        Exit distances ``|A2B1|``, mm.
+    v1, b1, v2 : Tensor, shape (H, W, 3)
+        Rays, board points at position 1 (mm), exit directions.
+    d : Tensor, shape (H, W)
+        ToF length at position 1, mm.
+    mask : Tensor of bool, shape (H, W)
+        Pixels in the sum.
+    n, n_g : float
+        Phase and group index.
+    lam : float
+        Neighbour weight, mm^-2.
+
+    Returns
+    -------
+    Tensor, scalar
+        ``J`` divided by the number of masked pixels.
+    """
+    s, a2, ok = _front_range(t, v1, b1, v2, d, n_g)
+    ok = ok & mask
+    a1 = s[..., None] * v1
+    u = _unit(a2 - a1)
+    sn = _unit(n * u - v2)
+    sn = torch.where(((sn * v1).sum(-1) > 0)[..., None], -sn, sn)
+    du = a2[:-1, 1:] - a2[:-1, :-1]
+    dv = a2[1:, :-1] - a2[:-1, :-1]
+    gn = _unit(torch.linalg.cross(du, dv))
+    gn = torch.where(((gn * v1[:-1, :-1]).sum(-1) > 0)[..., None], -gn, gn)
+    both = ok[:-1, :-1] & ok[:-1, 1:] & ok[1:, :-1]
+    diff = sn[:-1, :-1] - gn
+    data = torch.where(both, (diff * diff).sum(-1), torch.zeros_like(t[:-1, :-1])).sum()
+    mh = mask[:, 1:] & mask[:, :-1]
+    mv = mask[1:, :] & mask[:-1, :]
+    dt_h = torch.where(mh, t[:, 1:] - t[:, :-1], torch.zeros_like(t[:, 1:]))
+    dt_v = torch.where(mv, t[1:, :] - t[:-1, :], torch.zeros_like(t[1:, :]))
+    # Each unordered neighbour pair appears twice in sum_i sum_{i' in N4(i)}.
+    smooth = 2.0 * lam * ((dt_h * dt_h).sum() + (dt_v * dt_v).sum())
+    return (data + smooth) / mask.sum().clamp_min(1)
+
+
+def solve_paper(lp: LightPaths, n: float, n_group: float, params: SolverParams) -> Reconstruction:
+    """Reconstruct with the paper's method (module docstring).
+
+    The constant start is half the median board distance left after the
+    closed-form in-glass length, ``t0 = median(p - w) / 2``; the paper gives
+    none. Converged means max |dJ/dt| <= 1e-9 mm^-1 at the end.
+
+    Returns
+    -------
+    Reconstruction
+        ``converged`` is False when L-BFGS stopped (iteration limit or failed
+        line search) with the gradient above tolerance.
+    """
+    t_start = time.perf_counter()
+    mask_np = lp.valid
+    if not mask_np.any():
+        raise GlassgaugeError("paper solver: no valid pixel in the light paths")
+    v1n, b1n, v2n = lp.rays, lp.board1_mm, lp.exit_dir
+    dn = np.where(mask_np, lp.path_mm, 0.0)
+    p = np.einsum("...i,...i->...", b1n, v1n)
+    cf = plate_closed_form(v1n, b1n, lp.path_mm, n, n_group)
+    w_along = cf.inglass_mm * np.abs(np.einsum("...i,...i->...", cf.direction, v1n))
+    start = p - w_along
+    good = mask_np & np.isfinite(start)
+    t0 = 0.5 * float(np.median(start[good])) if good.any() else 0.5 * float(np.median(p[mask_np]))
+    v1 = _t(v1n)
+    b1 = _t(np.where(mask_np[..., None], b1n, 0.0))
+    v2 = _t(np.where(mask_np[..., None], v2n, v1n))
+    d = _t(dn)
+    mask = torch.from_numpy(mask_np.copy())
+    t = torch.full(mask_np.shape, t0, dtype=torch.float64, requires_grad=True)
+    opt = torch.optim.LBFGS(
+        [t], lr=1.0, max_iter=params.paper_iterations, history_size=20,
+        tolerance_grad=_GRAD_TOL, tolerance_change=1e-14, line_search_fn="strong_wolfe",
+    )
+
+    def closure() -> torch.Tensor:
+        opt.zero_grad()
+        energy = paper_energy(t, v1, b1, v2, d, mask, n, n_group, params.paper_lambda)
+        energy.backward()
+        return energy
+
+    energy0 = float(closure().detach())
+    opt.step(closure)
+    state = opt.state[opt._params[0]]
+    n_iter = int(state.get("n_iter", 0))
+    final = closure()
+    energy = float(final.detach())
+    grad_max = float(t.grad.abs().max()) if t.grad is not None else float("inf")
+    with torch.no_grad():
+        s, a2, ok = _front_range(t, v1, b1, v2, d, n_group)
+    # L-BFGS also stops on a failed line search: only a small gradient is convergence.
+    converged = grad_max <= _GRAD_TOL
+    t_np = t.detach().numpy()
+    s_np = s.numpy()
+    a2_np = a2.numpy()
+    valid = mask_np & ok.numpy() & np.isfinite(s_np) & (t_np > 0)
+    a1_np = s_np[..., None] * v1n
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = a2_np - a1_np
+        u /= np.linalg.norm(u, axis=-1, keepdims=True)
+        fn = v1n - n * u
+        fn /= np.linalg.norm(fn, axis=-1, keepdims=True)
+        bn = n * u - v2n
+        bn /= np.linalg.norm(bn, axis=-1, keepdims=True)
+    fn *= np.where(np.einsum("...i,...i->...", fn, v1n) > 0, -1.0, 1.0)[..., None]
+    bn *= np.where(np.einsum("...i,...i->...", bn, v1n) > 0, -1.0, 1.0)[..., None]
+    thickness = thickness_along_normal(a1_np, fn, a2_np, bn, valid)
+    valid &= np.isfinite(thickness)
+    normal, _, _ = fit_plane(b1n[mask_np])
+    o = b1n - p[..., None] * v1n
+    sigma = closed_form_sigma(
+        v1n, o, lp.path_mm - p, n, n_group,
+        var_path_mm2=lp.sigma_path_mm**2, var_board_mm2=lp.sigma_board_mm[0] ** 2,
+        board_normal=normal, floor_mm=lp.sigma_board_floor_mm,
+    )
+    nan3 = np.full(3, np.nan)
+    msg = f"paper solver: L-BFGS {n_iter} iteration(s), energy {energy0:.3g} -> {energy:.3g}"
+    if not converged:
+        msg += (
+            f"; stopped (paper_iterations={params.paper_iterations}) before the gradient "
+            f"tolerance: max |dJ/dt| = {grad_max:.2g} > {_GRAD_TOL:g}"
+        )
+    return Reconstruction(
+        front_mm=np.where(valid[..., None], a1_np, nan3),
+        back_mm=np.where(valid[..., None], a2_np, nan3),
+        front_normal=np.where(valid[..., None], fn, nan3),
+        back_normal=np.where(valid[..., None], bn, nan3),
+        thickness_mm=np.where(valid, thickness, np.nan),
+        uncertainty_mm=np.where(valid, sigma, np.nan),
+        valid=valid,
+        n=float(n),
+        n_group=float(n_group),
+        n_std=0.0,
+        position_determined=False,
+        position_source="undetermined",
+        position_std_mm=float("nan"),
+        converged=converged,
+        message=msg,
+        solver="paper",
+        iterations=n_iter,
+        extra={"energy_start": energy0, "energy": energy, "t0_mm": t0,
+               "timings": {"total_s": time.perf_counter() - t_start}},
+    )
