@@ -8,6 +8,8 @@ Usage::
 Writes ``bench/out/bench_simulate.json`` and ``.md``. Peak memory is the
 process's maximum resident set size (``resource.getrusage``), which includes
 the interpreter and libraries (measured before the run and reported too).
+``cpu_s`` is ``time.process_time()`` (all threads of the process), the
+measure to compare on a shared machine; ``wall_s`` depends on the load.
 """
 
 from __future__ import annotations
@@ -53,7 +55,17 @@ def main() -> None:
     obj = gt.masks["object"]
     holes = {
         name: int((gt.masks[name] & obj).sum())
-        for name in ("hole", "hole_saturated", "hole_unwrap", "hole_low_amplitude", "hole_range", "mixed", "specular")
+        for name in (
+            "hole",
+            "hole_saturated",
+            "hole_unwrap",
+            "hole_low_amplitude",
+            "hole_range",
+            "hole_flying",
+            "mixed",
+            "specular",
+        )
+        if name in gt.masks
     }
     norm = ray_norm_factor(capture.sensor.intrinsics)
     noise = {}

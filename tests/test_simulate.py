@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from glassgauge import tof
-from glassgauge.camera import pixel_rays, ray_norm_factor
+from glassgauge.camera import pixel_rays, pixels_to_rays, ray_norm_factor
 from glassgauge.capture import read_capture, write_capture
 from glassgauge.cli import main
 from glassgauge.errors import GlassgaugeError
@@ -308,3 +308,43 @@ def test_board_only_capture_has_empty_object_masks():
     ref, obj = cap.positions[0].reference, cap.positions[0].object
     both = (ref.depth_mm[0] > 0) & (obj.depth_mm[0] > 0)
     assert np.median(np.abs(ref.depth_mm[0][both] - obj.depth_mm[0][both])) < 5.0
+
+
+def test_driver_filters_remove_flying_pixels_only_where_returns_mix():
+    """hole_flying comes from tof.filter_flying_pixels: at edges and the specular rim, not in the glass."""
+    from scipy import ndimage
+
+    cap = simulate_capture(_small(frames=3, downsample=4), seed=1)
+    gt = cap.ground_truth
+    flying = gt.masks["hole_flying"]
+    mixing = gt.masks["mixed"] | gt.masks["specular"]
+    assert flying.sum() > 50
+    assert not (flying & ~ndimage.binary_dilation(mixing)).any()
+    assert (flying & gt.masks["object"]).any() and not (flying & ~gt.masks["hole"]).any()
+    # The plate's interior, away from its outline and the specular spot, keeps its depth.
+    inner = ndimage.binary_erosion(gt.masks["object"], iterations=3) & ~ndimage.binary_dilation(mixing)
+    assert inner.sum() > 200
+    assert not (flying & inner).any()
+    for pos in cap.positions:
+        assert (pos.object.depth_mm[:, inner] > 0).all()
+        # Flying pixels are zero in the depth frames, as the driver writes them.
+        assert (pos.object.depth_mm[:, flying] == 0).mean() > 0.5
+
+
+def test_interpolated_sub_pixel_rays_match_exact_undistortion():
+    from glassgauge.camera import KINECT_V2
+    from glassgauge.simulate.session import _sub_pixel_rays
+
+    intr = replace(KINECT_V2, width=128, height=106, fx=91.4, fy=91.4, cx=64.3, cy=52.6)
+    rays = _sub_pixel_rays(intr, 3)
+    off = np.array([-1 / 3, 0.0, 1 / 3])
+    du, dv = np.meshgrid(off, off, indexing="xy")
+    v, u = np.mgrid[0:106, 0:128].astype(np.float64)
+    uv = np.stack([u.reshape(-1, 1) + du.reshape(1, -1), v.reshape(-1, 1) + dv.reshape(1, -1)], axis=-1)
+    exact = pixels_to_rays(uv, intr)
+    assert rays.shape == exact.shape == (106 * 128, 9, 3)
+    # Within 1.5e-4 px of the sample positions (1.6e-6 rad at this focal length).
+    assert np.linalg.norm(rays - exact, axis=-1).max() < 1.5e-4 / 91.4
+    np.testing.assert_allclose(np.linalg.norm(rays, axis=-1), 1.0, atol=1e-12)
+    centre = pixels_to_rays(np.stack([u, v], axis=-1), intr).reshape(-1, 3)
+    np.testing.assert_array_equal(_sub_pixel_rays(intr, 1)[:, 0], centre)

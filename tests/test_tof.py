@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from glassgauge.errors import GlassgaugeError
 from glassgauge.tof import (
+    INVALID_FLYING,
     INVALID_LOW_AMPLITUDE,
     INVALID_NONFINITE,
     INVALID_RANGE,
@@ -17,12 +18,18 @@ from glassgauge.tof import (
     INVALID_UNWRAP,
     KINECT_V2_TOF,
     SPEED_OF_LIGHT_MM_S,
+    ToFFrame,
     ToFProfile,
+    add_raw_noise,
+    decode_ir,
     decode_raw,
     distance_sigma_mm,
     distance_to_phase,
+    filter_flying_pixels,
     phase_sigma_rad,
     phase_to_distance,
+    raw_expectation,
+    raw_noise_sigma,
     reason_names,
     simulate_raw,
     unwrap_phases,
@@ -410,6 +417,11 @@ def test_nonfinite_raw_is_flagged_without_warnings():
         {"min_amplitude": "3"},
         {"unwrap_tol_exponent": float("inf")},
         {"freqs_hz": "80e6"},
+        {"flying_pixel_filter": "yes"},
+        {"edge_filter": 1},
+        {"flying_max_edge": 0.0},
+        {"edge_ir_floor": 0.0},
+        {"edge_close_delta_mm": -1.0},
     ],
 )
 def test_bad_profile_raises(kwargs):
@@ -454,3 +466,182 @@ def test_bad_inputs_raise():
         distance_sigma_mm(0.0)
     with pytest.raises(GlassgaugeError, match="offset"):
         distance_sigma_mm(np.ones(4), np.ones(2))
+
+
+# --- raw expectation and noise ---------------------------------------------------
+
+
+def test_expectation_plus_noise_is_simulate_raw():
+    rng = np.random.default_rng(8)
+    dist = np.stack([rng.uniform(600.0, 3000.0, (16, 20)), np.full((16, 20), np.nan)])
+    amp = np.stack([rng.uniform(5.0, 400.0, (16, 20)), np.zeros((16, 20))])
+    amp[1, 4:9, 5:12] = 30000.0  # a saturating specular spot on a few pixels
+    dist[1, 4:9, 5:12] = 700.0
+    mean = raw_expectation(dist, amp, KINECT)
+    assert mean.dtype == np.float32 and mean.max() > KINECT.saturation_level
+    np.testing.assert_array_equal(simulate_raw(dist, amp, KINECT, None, noise=False),
+                                  np.clip(mean, -KINECT.saturation_level, KINECT.saturation_level))
+    a = simulate_raw(dist, amp, KINECT, np.random.default_rng(9))
+    b = add_raw_noise(mean, KINECT, np.random.default_rng(9), sigma=raw_noise_sigma(mean, KINECT))
+    np.testing.assert_array_equal(a, b)
+    # sigma^2 = max(C, 0) / e + sigma_r^2.
+    np.testing.assert_allclose(raw_noise_sigma(mean, KINECT) ** 2,
+                               np.maximum(mean, 0) / 108.0 + 1.35**2, rtol=1e-5)
+
+
+def test_expectation_is_linear_in_the_returns():
+    prof = ToFProfile(ambient_offset=250.0)
+    rng = np.random.default_rng(10)
+    dist = rng.uniform(500.0, 5000.0, (3, 12, 14))
+    amp = rng.uniform(0.0, 300.0, (3, 12, 14)) * (rng.random((3, 12, 14)) < 0.4)
+    whole = raw_expectation(dist, amp, prof)
+    parts = raw_expectation(dist[:1], amp[:1], prof) + raw_expectation(dist[1:], amp[1:], prof, ambient=False)
+    np.testing.assert_allclose(parts, whole, rtol=1e-5, atol=1e-3)
+
+
+def test_box_muller_draws_are_standard_normal():
+    from scipy import stats
+
+    from glassgauge.tof import _standard_normal
+
+    z = _standard_normal(np.random.default_rng(11), (3, 3, 101, 67))
+    assert z.dtype == np.float32 and z.shape == (3, 3, 101, 67)
+    flat = z.astype(np.float64).ravel()
+    n = flat.size
+    assert abs(flat.mean()) < 5 / math.sqrt(n)
+    assert flat.std() == pytest.approx(1.0, abs=5 * math.sqrt(0.5 / n))
+    assert abs(stats.skew(flat)) < 5 * math.sqrt(6 / n)
+    assert abs(stats.kurtosis(flat)) < 5 * math.sqrt(24 / n)
+    assert (np.abs(flat) > 3).mean() == pytest.approx(2 * stats.norm.sf(3), rel=0.15)
+    assert stats.kstest(flat, "norm").pvalue > 1e-3
+    # The two halves of each Box-Muller pair are uncorrelated.
+    half = (n + 1) // 2
+    assert abs(np.corrcoef(flat[: n - half], flat[half:])[0, 1]) < 5 / math.sqrt(n / 2)
+
+
+def test_float32_phases_unwrap_like_float64():
+    rng = np.random.default_rng(12)
+    dist = rng.uniform(0.0, JOINT_MM, 5000)
+    phase = distance_to_phase(dist[None], FREQS[:, None], wrap=True)
+    phase += rng.normal(0.0, 0.02, phase.shape)
+    d64, c64 = unwrap_phases(phase, KINECT)
+    d32, c32 = unwrap_phases(phase.astype(np.float32), KINECT)
+    # Same wrap counts: the distances differ by float32 rounding of the phases only.
+    assert circular_error(d32, d64, JOINT_MM).max() < 0.01
+    np.testing.assert_allclose(c32, c64, atol=1e-5)
+
+
+def test_decode_ir_is_the_amplitude_part_of_decode_raw():
+    rng = np.random.default_rng(13)
+    dist = rng.uniform(400.0, 6000.0, (2, 20, 24))
+    amp = np.exp(rng.uniform(0.0, np.log(30000.0), (2, 20, 24)))
+    raw = simulate_raw(dist, amp, KINECT, rng)
+    raw[2, 1, 3, 4] = np.inf
+    full, ir_only = decode_raw(raw, KINECT), decode_ir(raw, KINECT)
+    np.testing.assert_array_equal(ir_only.ir, full.ir)
+    np.testing.assert_array_equal(ir_only.amplitude, full.amplitude)
+    mask = np.uint8(INVALID_LOW_AMPLITUDE | INVALID_SATURATED | INVALID_NONFINITE)
+    np.testing.assert_array_equal(ir_only.reason, np.where(full.reason == INVALID_NONFINITE, full.reason,
+                                                           full.reason & mask))
+    assert (ir_only.reason & INVALID_SATURATED).any() and (ir_only.reason & INVALID_LOW_AMPLITUDE).any()
+    assert ir_only.reason[3, 4] == INVALID_NONFINITE
+
+
+# --- flying pixels ----------------------------------------------------------------
+
+
+def _step_frame(step_mm, profile=KINECT, *, rows=10, cols=13, rng=None):
+    """Depth step between columns: left 1000 mm (a = 200), right 1000 + step (a = 100).
+
+    Column 6 sees both surfaces with equal amplitudes (75 each): its phasor sum has
+    the mean phase at every frequency, so it reads the midpoint 1000 + step / 2.
+    """
+    dist = np.zeros((2, rows, cols))
+    amp = np.zeros((2, rows, cols))
+    dist[0, :, :7], amp[0, :, :6], amp[0, :, 6] = 1000.0, 200.0, 75.0
+    dist[1, :, 6:], amp[1, :, 7:], amp[1, :, 6] = 1000.0 + step_mm, 100.0, 75.0
+    raw = simulate_raw(dist, amp, profile, rng, noise=rng is not None)
+    return filter_flying_pixels(decode_raw(raw, profile), profile), decode_raw(raw, profile)
+
+
+@pytest.mark.parametrize("step_mm", [150.0, 190.0, 220.0, 400.0, 600.0])
+def test_edge_filter_flags_the_mixed_column_of_a_depth_step(step_mm):
+    # Edge-aware filter alone (libfreenect2 thresholds): the midpoint pixel is step / 2 from
+    # both sides, so it is an edge iff step / 2 > 50, > 30 and > 100 mm: steps above 200 mm.
+    prof = ToFProfile(flying_pixel_filter=False)
+    frame, unfiltered = _step_frame(step_mm, prof)
+    assert unfiltered.valid.all()
+    np.testing.assert_allclose(unfiltered.distance_mm[:, 6], 1000.0 + step_mm / 2, atol=0.01)
+    flying = (frame.reason & INVALID_FLYING) != 0
+    expect = np.zeros_like(flying)
+    if step_mm / 2 > 100.0:
+        expect[1:-1, 6] = True  # never on the image border
+    np.testing.assert_array_equal(flying, expect)
+    np.testing.assert_array_equal(frame.valid, ~expect)
+    assert np.isnan(frame.distance_mm[expect]).all()
+    np.testing.assert_array_equal(frame.distance_mm[~expect], unfiltered.distance_mm[~expect])
+
+
+@pytest.mark.parametrize("step_mm", [300.0, 450.0, 624.5, 900.0, 1249.0])
+def test_max_edge_test_closed_form_at_a_phase_jump(step_mm):
+    # A pixel next to the step has 3 neighbours across it (5 for the mixed column's own
+    # neighbours aside): e_f = 3 (1 - cos(dphi_f)) / 2; flagged iff max_f e_f >= 2.5.
+    prof = ToFProfile(edge_filter=False)
+    dist = np.full((9, 12), 1000.0)
+    dist[:, 6:] += step_mm
+    raw = simulate_raw(dist, np.full(dist.shape, 150.0), prof, None, noise=False)
+    frame = filter_flying_pixels(decode_raw(raw, prof), prof)
+    dphi = distance_to_phase(step_mm, FREQS)
+    flagged = np.max(3 * (1 - np.cos(dphi)) / 2) >= 2.5
+    flying = (frame.reason & INVALID_FLYING) != 0
+    expect = np.zeros_like(flying)
+    expect[1:-1, 5:7] = flagged
+    np.testing.assert_array_equal(flying, expect)
+    # Half a 120 MHz wavelength (624.5 mm) and about half an 80 MHz one (900 mm) flag.
+    assert flagged == (step_mm in (624.5, 900.0))
+
+
+def test_no_flying_pixels_on_a_smooth_tilted_plane_at_kinect_noise():
+    # A plane tilted ~50 degrees along x and 20 along y at 0.9-1.2 m, dim (a = 30) and bright.
+    rng = np.random.default_rng(14)
+    v, u = np.mgrid[0:64, 0:80].astype(np.float64)
+    dist = 900.0 + 3.0 * u + 1.0 * v
+    for a in (30.0, 300.0):
+        for _ in range(3):
+            raw = simulate_raw(dist, np.full(dist.shape, a) * rng.uniform(0.9, 1.1, dist.shape), KINECT, rng)
+            frame = filter_flying_pixels(decode_raw(raw, KINECT), KINECT)
+            assert not (frame.reason & INVALID_FLYING).any()
+            assert frame.valid.all()
+
+
+def test_flying_filter_with_noise_keeps_both_sides_of_a_step():
+    rng = np.random.default_rng(15)
+    frame, _ = _step_frame(400.0, rows=30, cols=13, rng=rng)
+    flying = (frame.reason & INVALID_FLYING) != 0
+    assert flying[1:-1, 6].mean() > 0.9
+    assert not flying[:, :5].any() and not flying[:, 8:].any()
+
+
+def test_flying_filter_switches_ray_norm_and_bad_input():
+    frame = _step_frame(400.0)[1]
+    off = ToFProfile(flying_pixel_filter=False, edge_filter=False)
+    assert filter_flying_pixels(frame, off) is frame
+    # The depth thresholds apply to z = d / ray_norm: the 400 mm step becomes 160 mm in z.
+    norm = np.full(frame.valid.shape, 2.5)
+    edge_only = ToFProfile(flying_pixel_filter=False)
+    assert not (filter_flying_pixels(frame, edge_only, ray_norm=norm).reason & INVALID_FLYING).any()
+    assert (filter_flying_pixels(frame, edge_only).reason & INVALID_FLYING).any()
+    assert reason_names(INVALID_FLYING) == ("flying",)
+    with pytest.raises(GlassgaugeError, match="frame"):
+        filter_flying_pixels(frame.distance_mm, KINECT)  # type: ignore[arg-type]
+    with pytest.raises(GlassgaugeError, match="ray_norm"):
+        filter_flying_pixels(frame, KINECT, ray_norm=np.ones((3, 3)))
+    with pytest.raises(GlassgaugeError, match="profile"):
+        filter_flying_pixels(frame, "kinect")  # type: ignore[arg-type]
+    with pytest.raises(GlassgaugeError, match="raw_mean"):
+        add_raw_noise(np.zeros((3, 2, 4, 4)), KINECT, np.random.default_rng(0))
+    with pytest.raises(GlassgaugeError, match="rng"):
+        add_raw_noise(np.zeros((3, 3, 4, 4)), KINECT, None)  # type: ignore[arg-type]
+    with pytest.raises(GlassgaugeError, match="sigma"):
+        add_raw_noise(np.zeros((3, 3, 4, 4)), KINECT, np.random.default_rng(0), sigma=np.ones((3, 3, 4, 5)))
+    assert isinstance(frame, ToFFrame)

@@ -88,8 +88,24 @@ reached the saturation level, when the unwrapping residual exceeds
 ``clip(12.89 a_max^-0.533, 0.349, 0.611)`` rad, or when its depth is outside
 500-4500 mm (libfreenect2 checks z-depth: pass ``ray_norm`` to :func:`decode_raw`).
 Non-finite raw samples are flagged too. The reasons are bit flags ``INVALID_*``
-in ``ToFFrame.reason``.
-libfreenect2's flying-pixel and edge-aware filters are not modelled.
+in ``ToFFrame.reason``. :func:`decode_ir` is the amplitude-only part of
+:func:`decode_raw` (IR images need no phase or unwrapping).
+
+Flying pixels
+-------------
+A pixel that straddles a depth edge sees two surfaces and reports a phase in
+between ("flying pixels"). libfreenect2 removes most of them with two 3 x 3
+tests (:func:`filter_flying_pixels`, ``INVALID_FLYING``; switches
+``ToFProfile.flying_pixel_filter`` and ``edge_filter``, both on for the Kinect):
+the max-edge test of its joint bilateral filter on the phasors, and its
+edge-aware filter on depth and IR. The bilateral smoothing of the phasors
+itself is not modelled (the noise above is raw single-pixel noise).
+
+Simulation
+----------
+:func:`simulate_raw` is :func:`raw_expectation` (the noise-free samples)
+followed by :func:`add_raw_noise`; repeated frames of a static scene need the
+expectation and :func:`raw_noise_sigma` only once.
 """
 
 from __future__ import annotations
@@ -97,9 +113,10 @@ from __future__ import annotations
 import functools
 import itertools
 import math
-from dataclasses import dataclass, field
-from typing import cast
+from dataclasses import dataclass, field, replace
+from typing import Any, cast
 
+import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -107,6 +124,7 @@ from glassgauge.errors import GlassgaugeError
 
 __all__ = [
     "INVALID_FLAGS",
+    "INVALID_FLYING",
     "INVALID_LOW_AMPLITUDE",
     "INVALID_NONFINITE",
     "INVALID_RANGE",
@@ -114,13 +132,19 @@ __all__ = [
     "INVALID_UNWRAP",
     "KINECT_V2_TOF",
     "SPEED_OF_LIGHT_MM_S",
+    "IRFrame",
     "ToFFrame",
     "ToFProfile",
+    "add_raw_noise",
+    "decode_ir",
     "decode_raw",
     "distance_sigma_mm",
     "distance_to_phase",
+    "filter_flying_pixels",
     "phase_sigma_rad",
     "phase_to_distance",
+    "raw_expectation",
+    "raw_noise_sigma",
     "reason_names",
     "simulate_raw",
     "unwrap_phases",
@@ -137,6 +161,7 @@ INVALID_SATURATED = 2
 INVALID_UNWRAP = 4
 INVALID_RANGE = 8
 INVALID_NONFINITE = 16
+INVALID_FLYING = 32
 
 #: Flag name -> bit, for reports.
 INVALID_FLAGS: dict[str, int] = {
@@ -145,6 +170,7 @@ INVALID_FLAGS: dict[str, int] = {
     "unwrap": INVALID_UNWRAP,
     "range": INVALID_RANGE,
     "nonfinite": INVALID_NONFINITE,
+    "flying": INVALID_FLYING,
 }
 
 # Largest frequency ratio accepted: beyond it the wrap lattice is too dense to unwrap.
@@ -218,6 +244,27 @@ class ToFProfile:
         Read noise ``sigma_r`` per sample, raw units.
     ir_scale, ir_max : float
         IR image ``min(ir_scale * mean_f a_f, ir_max)``.
+    flying_pixel_filter : bool
+        Apply the max-edge test of libfreenect2's joint bilateral filter in
+        :func:`filter_flying_pixels`.
+    flying_min_amplitude : float
+        Neighbours with an amplitude below this do not count in that test
+        (``joint_bilateral_ab_threshold``, 3).
+    flying_max_edge : float
+        The test fails where ``sum_n (1 - cos(phi - phi_n)) / 2`` reaches this
+        at any frequency (``joint_bilateral_max_edge``, 2.5).
+    edge_filter : bool
+        Apply libfreenect2's edge-aware filter in :func:`filter_flying_pixels`.
+    edge_ir_floor : float
+        Floor of the 3 x 3 mean of the amplitude sum ``sum_f a_f`` in the
+        relative IR spread (``edge_ab_avg_min_value``, 50).
+    edge_ir_rel_std : float
+        Relative IR spread from which a pixel can be an edge
+        (``edge_ab_std_dev_threshold``, 0.05).
+    edge_close_delta_mm, edge_far_delta_mm, edge_max_delta_mm, edge_avg_delta_mm : float
+        Depth differences to the nearest and farthest neighbour that make an
+        edge pixel: more than 50 mm to the nearest, 30 mm to the farthest, 100 mm
+        to one of them, 0 mm on average (libfreenect2's ``edge_*_threshold``).
     """
 
     freqs_hz: tuple[float, ...] = (80e6, 16e6, 120e6)
@@ -237,6 +284,16 @@ class ToFProfile:
     read_noise: float = 1.35
     ir_scale: float = 16.0
     ir_max: float = 65535.0
+    flying_pixel_filter: bool = True
+    flying_min_amplitude: float = 3.0
+    flying_max_edge: float = 2.5
+    edge_filter: bool = True
+    edge_ir_floor: float = 50.0
+    edge_ir_rel_std: float = 0.05
+    edge_close_delta_mm: float = 50.0
+    edge_far_delta_mm: float = 30.0
+    edge_max_delta_mm: float = 100.0
+    edge_avg_delta_mm: float = 0.0
     _ratios: tuple[int, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -300,11 +357,23 @@ class ToFProfile:
             "ambient_offset",
             "read_noise",
             "offset_per_amplitude",
+            "flying_min_amplitude",
+            "edge_ir_rel_std",
+            "edge_close_delta_mm",
+            "edge_far_delta_mm",
+            "edge_max_delta_mm",
+            "edge_avg_delta_mm",
         ):
             value = _positive_number(getattr(self, name), name, allow_zero=True)
             object.__setattr__(self, name, value)
-        for name in ("saturation_level", "unwrap_tol_scale", "ir_scale", "ir_max"):
+        for name in ("saturation_level", "unwrap_tol_scale", "ir_scale", "ir_max", "flying_max_edge", "edge_ir_floor"):
             object.__setattr__(self, name, _positive_number(getattr(self, name), name))
+        for name in ("flying_pixel_filter", "edge_filter"):
+            if not isinstance(getattr(self, name), bool | np.bool_):
+                raise GlassgaugeError(
+                    f"ToFProfile.{name}: expected True or False, got {getattr(self, name)!r}"
+                )
+            object.__setattr__(self, name, bool(getattr(self, name)))
         object.__setattr__(
             self, "electrons_per_unit",
             _positive_number(self.electrons_per_unit, "electrons_per_unit", allow_inf=True),
@@ -509,6 +578,224 @@ def _offset_array(offset: ArrayLike, shape: tuple[int, int, int], name: str = "o
     return b
 
 
+def _check_profile(profile: object) -> ToFProfile:
+    if not isinstance(profile, ToFProfile):
+        raise GlassgaugeError(f"profile: expected a ToFProfile, got {type(profile).__name__}")
+    return profile
+
+
+def _raw_array(raw: ArrayLike, profile: ToFProfile, name: str) -> NDArray[np.float32]:
+    """``raw`` as float32 ``(F, K, H, W)``, checked against the profile."""
+    samples = np.asarray(raw)
+    n_f, n_k = profile.n_freqs, profile.n_steps
+    if samples.ndim != 4 or samples.shape[:2] != (n_f, n_k):
+        raise GlassgaugeError(
+            f"{name}: expected shape (F, K, H, W) with F = {n_f} frequencies and K = {n_k} phase "
+            f"steps, got {samples.shape}"
+        )
+    if not np.issubdtype(samples.dtype, np.number):
+        raise GlassgaugeError(f"{name}: expected a numeric array, got dtype {samples.dtype}")
+    # float32 like the raw data: phase errors ~1e-7 rad, far below any noise.
+    return samples.astype(np.float32, copy=False)
+
+
+def raw_expectation(
+    returns_distance_mm: ArrayLike,
+    returns_amplitude: ArrayLike,
+    profile: ToFProfile,
+    *,
+    offset: ArrayLike | None = None,
+    ambient: bool = True,
+) -> NDArray[np.float32]:
+    """Noise-free raw correlation samples of a sum of returns, before saturation.
+
+    ``E[C_fk] = B_f + Re(Z_f) cos(theta_k) + Im(Z_f) sin(theta_k)`` with the
+    phasor sum ``Z_f = sum_r (a_r / g_f) exp(i 4 pi f d_r / c)`` (module
+    docstring). A return costs in proportion to the pixels where its amplitude
+    is > 0, so sparse returns (a specular spot, a mount) are cheap.
+
+    Parameters
+    ----------
+    returns_distance_mm : array_like, shape (R, H, W) or (H, W)
+        One-way distance ``d_r`` of each return (half its round-trip path), mm.
+        May be NaN where the return's amplitude is 0.
+    returns_amplitude : array_like, shape (R, H, W) or (H, W)
+        Amplitude ``a_r`` of each return, libfreenect2 units, non-negative.
+    profile : ToFProfile
+        Sensor parameters.
+    offset : array_like, optional
+        Offset ``B_f`` in raw units, broadcastable to ``(F, H, W)`` (e.g. a
+        scalar, ``(H, W)`` or ``(F, 1, 1)``). Default
+        ``offset_per_amplitude * sum_r a_r / g_f + ambient_offset``.
+    ambient : bool
+        Include ``ambient_offset`` in the default offset. The samples are linear
+        in the returns: the expectation of two sets of returns is the sum of
+        their expectations with the ambient offset in one of them only.
+
+    Returns
+    -------
+    ndarray, shape (F, K, H, W), float32
+        Expected samples in ``profile.freqs_hz`` and ``profile.phase_offsets_rad``
+        order, not clipped: :func:`add_raw_noise` adds the noise and saturates.
+    """
+    _check_profile(profile)
+    dist = _returns(returns_distance_mm, "returns_distance_mm")
+    amp = _returns(returns_amplitude, "returns_amplitude")
+    if dist.shape != amp.shape:
+        raise GlassgaugeError(
+            "returns_amplitude: expected the shape of returns_distance_mm "
+            f"{dist.shape}, got {amp.shape}"
+        )
+    if not np.all(np.isfinite(amp)) or np.any(amp < 0):
+        raise GlassgaugeError("returns_amplitude: expected finite non-negative amplitudes")
+    n_ret, height, width = dist.shape
+    n_pix = height * width
+    n_f = profile.n_freqs
+    flat_d = dist.reshape(n_ret, n_pix)
+    flat_a = amp.reshape(n_ret, n_pix)
+    i_sum = np.zeros((n_f, n_pix), dtype=np.float32)
+    q_sum = np.zeros((n_f, n_pix), dtype=np.float32)
+    for r in range(n_ret):
+        idx = np.flatnonzero(flat_a[r])
+        if idx.size == 0:
+            continue
+        # A return seen by most pixels is cheaper computed densely than gathered.
+        dense = 2 * idx.size > n_pix
+        d_r = flat_d[r] if dense else flat_d[r, idx]
+        a_r = flat_a[r] if dense else flat_a[r, idx]
+        if dense and idx.size < n_pix:
+            d_r = np.where(a_r > 0, d_r, 0.0)
+        if not np.all(np.isfinite(d_r)):
+            raise GlassgaugeError(
+                "returns_distance_mm: expected finite distances where the amplitude is > 0"
+            )
+        for f_idx, freq in enumerate(profile.freqs_hz):
+            cycles = d_r * (2.0 * freq / SPEED_OF_LIGHT_MM_S)
+            cycles -= np.floor(cycles)
+            # Reduced in float64, the float32 trig is exact to ~1e-7 rad and much faster.
+            phase = (2.0 * np.pi * cycles).astype(np.float32)
+            scale = (a_r * (1.0 / profile.gains[f_idx])).astype(np.float32)
+            re = np.cos(phase)
+            re *= scale
+            im = np.sin(phase, out=phase)
+            im *= scale
+            if dense:
+                i_sum[f_idx] += re
+                q_sum[f_idx] += im
+            else:
+                i_sum[f_idx, idx] += re
+                q_sum[f_idx, idx] += im
+    if offset is None:
+        total = flat_a.sum(axis=0)
+        base = np.empty((n_f, n_pix), dtype=np.float32)
+        for f_idx, gain in enumerate(profile.gains):
+            base[f_idx] = total * (profile.offset_per_amplitude / gain) + (profile.ambient_offset if ambient else 0.0)
+    else:
+        base = _offset_array(offset, (n_f, height, width)).reshape(n_f, n_pix).astype(np.float32)
+    raw = np.empty((n_f, profile.n_steps, n_pix), dtype=np.float32)
+    for k, theta in enumerate(profile.phase_offsets_rad):
+        out = raw[:, k]
+        np.multiply(i_sum, np.float32(math.cos(theta)), out=out)
+        out += base
+        out += np.float32(math.sin(theta)) * q_sum
+    return raw.reshape(n_f, profile.n_steps, height, width)
+
+
+def raw_noise_sigma(raw_mean: ArrayLike, profile: ToFProfile) -> NDArray[np.float32]:
+    """Standard deviation of each raw sample: ``sqrt(max(C, 0) / e + sigma_r^2)``.
+
+    Shot noise of variance proportional to the expected sample ``C`` plus read
+    noise (module docstring; ``e = electrons_per_unit``, ``sigma_r = read_noise``).
+
+    Parameters
+    ----------
+    raw_mean : array_like, shape (F, K, H, W)
+        Expected samples (:func:`raw_expectation`).
+    profile : ToFProfile
+        Sensor parameters.
+
+    Returns
+    -------
+    ndarray, shape (F, K, H, W), float32
+    """
+    mean = _raw_array(raw_mean, _check_profile(profile), "raw_mean")
+    sigma = np.maximum(mean, np.float32(0.0))
+    sigma *= np.float32(1.0 / profile.electrons_per_unit)
+    sigma += np.float32(profile.read_noise**2)
+    return np.sqrt(sigma, out=sigma)
+
+
+def add_raw_noise(
+    raw_mean: ArrayLike,
+    profile: ToFProfile,
+    rng: np.random.Generator,
+    *,
+    sigma: ArrayLike | None = None,
+) -> NDArray[np.float32]:
+    """One noisy frame of raw samples: ``clip(C + sigma n, -s, s)`` with ``n ~ N(0, 1)``.
+
+    Independent float32 standard normal draws per sample (Box-Muller), ``sigma`` from
+    :func:`raw_noise_sigma` and ``s = saturation_level``. For repeated frames of
+    one scene compute :func:`raw_expectation` and ``sigma`` once and call this
+    per frame: the frames are then those of :func:`simulate_raw`.
+
+    Parameters
+    ----------
+    raw_mean : array_like, shape (F, K, H, W)
+        Expected samples (:func:`raw_expectation`).
+    profile : ToFProfile
+        Sensor parameters.
+    rng : numpy.random.Generator
+        Source of the noise.
+    sigma : array_like, shape (F, K, H, W), optional
+        ``raw_noise_sigma(raw_mean, profile)``, if already computed.
+
+    Returns
+    -------
+    ndarray, shape (F, K, H, W), float32
+        Noisy, saturated samples.
+    """
+    mean = _raw_array(raw_mean, _check_profile(profile), "raw_mean")
+    if not isinstance(rng, np.random.Generator):
+        raise GlassgaugeError("rng: expected a numpy.random.Generator")
+    if sigma is None:
+        std = raw_noise_sigma(mean, profile)
+    else:
+        std = np.asarray(sigma, dtype=np.float32)
+        if std.shape != mean.shape:
+            raise GlassgaugeError(f"sigma: expected the shape of raw_mean {mean.shape}, got {std.shape}")
+    raw = _standard_normal(rng, mean.shape)
+    raw *= std
+    raw += mean
+    sat = np.float32(profile.saturation_level)
+    return np.clip(raw, -sat, sat, out=raw)
+
+
+def _standard_normal(rng: np.random.Generator, shape: tuple[int, ...]) -> NDArray[np.float32]:
+    """Independent standard normal float32 draws (Box-Muller transform of ``rng``'s uniforms).
+
+    ``z1 = r cos(2 pi v)``, ``z2 = r sin(2 pi v)`` with ``r = sqrt(-2 ln(1 - u))``
+    for ``u``, ``v`` uniform in ``[0, 1)``. About 2.5x faster than
+    ``rng.standard_normal(dtype=np.float32)`` for the 2 M draws of a frame
+    (measured 6.6 vs 19 ms CPU); float32 uniforms cut the tails at
+    ``sqrt(-2 ln 2^-24)`` = 5.8 sigma (probability 7e-9).
+    """
+    n = math.prod(shape)
+    half = (n + 1) // 2
+    uniform = rng.random((2, half), dtype=np.float32)
+    radius = np.log1p(-uniform[0])
+    radius *= np.float32(-2.0)
+    np.sqrt(radius, out=radius)
+    angle = uniform[1]
+    angle *= np.float32(2.0 * np.pi)
+    out = np.empty(2 * half, dtype=np.float32)
+    np.cos(angle, out=out[:half])
+    out[:half] *= radius
+    np.sin(angle, out=out[half:])
+    out[half:] *= radius
+    return out[:n].reshape(shape)
+
+
 def simulate_raw(
     returns_distance_mm: ArrayLike,
     returns_amplitude: ArrayLike,
@@ -523,7 +810,7 @@ def simulate_raw(
     ``C_fk = B_f + Re(Z_f) cos(theta_k) + Im(Z_f) sin(theta_k)`` with the phasor
     sum ``Z_f = sum_r (a_r / g_f) exp(i 4 pi f d_r / c)``, then noise of variance
     ``max(C_fk, 0) / e + sigma_r^2`` and clipping to ``+-saturation_level``
-    (module docstring).
+    (module docstring): :func:`raw_expectation` then :func:`add_raw_noise`.
 
     Parameters
     ----------
@@ -548,60 +835,14 @@ def simulate_raw(
     ndarray, shape (F, K, H, W), float32
         Raw samples in ``profile.freqs_hz`` and ``profile.phase_offsets_rad`` order.
     """
-    if not isinstance(profile, ToFProfile):
-        raise GlassgaugeError(f"profile: expected a ToFProfile, got {type(profile).__name__}")
-    dist = _returns(returns_distance_mm, "returns_distance_mm")
-    amp = _returns(returns_amplitude, "returns_amplitude")
-    if dist.shape != amp.shape:
-        raise GlassgaugeError(
-            "returns_amplitude: expected the shape of returns_distance_mm "
-            f"{dist.shape}, got {amp.shape}"
-        )
-    if not np.all(np.isfinite(amp)) or np.any(amp < 0):
-        raise GlassgaugeError("returns_amplitude: expected finite non-negative amplitudes")
-    present = amp > 0
-    if not np.all(np.isfinite(dist[present])):
-        raise GlassgaugeError(
-            "returns_distance_mm: expected finite distances where the amplitude is > 0"
-        )
-    gen: np.random.Generator | None = None
+    _check_profile(profile)
+    if noise and not isinstance(rng, np.random.Generator):
+        raise GlassgaugeError("rng: expected a numpy.random.Generator when noise=True")
+    mean = raw_expectation(returns_distance_mm, returns_amplitude, profile, offset=offset)
     if noise:
-        if not isinstance(rng, np.random.Generator):
-            raise GlassgaugeError("rng: expected a numpy.random.Generator when noise=True")
-        gen = rng
-    _, height, width = dist.shape
-    if not present.all():
-        # Absent returns contribute nothing; zero their distance so NaN cannot leak.
-        dist = np.where(present, dist, 0.0)
-    shape3 = (profile.n_freqs, height, width)
-    i_sum = np.empty(shape3)
-    q_sum = np.empty(shape3)
-    for f_idx, freq in enumerate(profile.freqs_hz):
-        cycles = dist * (2.0 * freq / SPEED_OF_LIGHT_MM_S)
-        cycles -= np.floor(cycles)
-        # Reduced in float64, the float32 trig is exact to ~1e-7 rad and much faster.
-        phase = (2.0 * np.pi * cycles).astype(np.float32)
-        scale = amp / profile.gains[f_idx]
-        i_sum[f_idx] = np.sum(scale * np.cos(phase), axis=0)
-        q_sum[f_idx] = np.sum(scale * np.sin(phase), axis=0)
-    if offset is None:
-        gains = np.asarray(profile.gains)[:, None, None]
-        base = profile.offset_per_amplitude * amp.sum(axis=0)[None] / gains + profile.ambient_offset
-    else:
-        base = _offset_array(offset, shape3)
-    base32, i32, q32 = (x.astype(np.float32) for x in (base, i_sum, q_sum))
-    raw = np.empty((profile.n_freqs, profile.n_steps, height, width), dtype=np.float32)
-    for k, theta in enumerate(profile.phase_offsets_rad):
-        raw[:, k] = base32 + np.float32(math.cos(theta)) * i32 + np.float32(math.sin(theta)) * q32
-    if gen is not None:
-        std = np.maximum(raw, 0.0)
-        std *= np.float32(1.0 / profile.electrons_per_unit)
-        std += np.float32(profile.read_noise**2)
-        np.sqrt(std, out=std)
-        std *= gen.standard_normal(raw.shape, dtype=np.float32)
-        raw += std
+        return add_raw_noise(mean, profile, cast(np.random.Generator, rng))
     sat = np.float32(profile.saturation_level)
-    return np.clip(raw, -sat, sat, out=raw)
+    return np.clip(mean, -sat, sat, out=mean)
 
 
 @functools.lru_cache(maxsize=16)
@@ -677,45 +918,155 @@ def unwrap_phases(phase_rad: ArrayLike, profile: ToFProfile) -> tuple[F64, F64]:
     consistency_rad : ndarray, shape (...)
         Residual ``r`` of the chosen wrap counts, rad, float64.
     """
-    phase = np.asarray(phase_rad, dtype=np.float64)
+    phase = np.asarray(phase_rad)
     if phase.ndim < 1 or phase.shape[0] != profile.n_freqs:
         raise GlassgaugeError(
             f"phase_rad: expected shape (F, ...) with F = {profile.n_freqs}, got {phase.shape}"
         )
     out_shape = phase.shape[1:]
-    cycles = phase.reshape(profile.n_freqs, -1) / (2.0 * np.pi)
+    n_f = profile.n_freqs
+    # float32 phases (decode_raw's) are searched in float32: the residual needs far less
+    # precision than the distance, which is always accumulated in float64.
+    work: type[np.floating[Any]] = np.float32 if phase.dtype == np.float32 else np.float64
+    cycles: NDArray[np.floating[Any]] = phase.reshape(n_f, -1).astype(work)
+    cycles *= work(1.0 / (2.0 * np.pi))
     # x - floor(x) is np.mod(x, 1) without its slow sign handling.
     cycles -= np.floor(cycles)
-    ratios = np.asarray(profile.wrap_ratios, dtype=np.float64)
     basis, lift, qform = _unwrap_lattice(profile.wrap_ratios)
     n_dim = basis.shape[0]
-    y = _combine(basis, cycles)
-    j_round = -np.rint(y)
-    frac = y + j_round
-    # r^2 of the neighbour j_round + s is base + s . grad + s^T Q s.
-    grad = 2.0 * _combine(qform, frac)
-    base = 0.5 * np.sum(frac * grad, axis=0)
+    y = _combine(basis.astype(work), cycles)
+    j_round = np.rint(y)
+    frac = y - j_round
+    # r^2 of the neighbour j = s - j_round is base + s . grad + s^T Q s.
+    grad = _combine((2.0 * qform).astype(work), frac)
+    base = work(0.5) * np.sum(frac * grad, axis=0)
     steps = np.array(list(itertools.product((0.0, -1.0, 1.0), repeat=n_dim)))
     steps = steps.reshape(3**n_dim, n_dim)
-    best_r2 = base
-    best_idx = np.zeros(base.shape, dtype=np.intp)
+    best_r2 = base.copy()
+    best_idx = np.zeros(base.shape, dtype=np.uint8)
+    r2 = np.empty_like(base)
+    better = np.empty(base.shape, dtype=bool)
     for idx in range(1, len(steps)):
         s = steps[idx]
-        r2 = base + float(s @ qform @ s)
+        np.add(base, work(s @ qform @ s), out=r2)
         for i in range(n_dim):
             if s[i] > 0:
                 r2 += grad[i]
             elif s[i] < 0:
                 r2 -= grad[i]
-        better = r2 < best_r2
-        best_r2 = np.where(better, r2, best_r2)
-        best_idx[better] = idx
-    best_j = j_round + steps[best_idx].T
-    v = cycles + _combine(lift, best_j)
-    joint = _combine((profile.weights / ratios)[None], v)[0]
-    distance = profile.joint_unambiguous_mm * (joint - np.floor(joint))
-    consistency = 2.0 * np.pi * np.sqrt(np.maximum(best_r2, 0.0))
-    return distance.reshape(out_shape), consistency.reshape(out_shape)
+        np.less(r2, best_r2, out=better)
+        np.copyto(best_r2, r2, where=better)
+        np.copyto(best_idx, idx, where=better)
+    # d = U frac(sum_f c_f v_f) with c_f = w_f / m_f and v = p + N j: the wrap counts
+    # enter through the F - 1 coefficients c N, and the sum is accumulated in float64.
+    coef = profile.weights / np.asarray(profile.wrap_ratios, dtype=np.float64)
+    joint = np.multiply(cycles[0], coef[0], dtype=np.float64)
+    for f_idx in range(1, n_f):
+        joint += np.multiply(cycles[f_idx], coef[f_idx], dtype=np.float64)
+    for i, coef_j in enumerate(coef @ lift):
+        j_i = np.take(steps[:, i], best_idx)
+        j_i -= j_round[i]
+        j_i *= coef_j
+        joint += j_i
+    joint -= np.floor(joint)
+    joint *= profile.joint_unambiguous_mm
+    consistency = np.maximum(best_r2, 0.0).astype(np.float64)
+    np.sqrt(consistency, out=consistency)
+    consistency *= 2.0 * np.pi
+    return joint.reshape(out_shape), consistency.reshape(out_shape)
+
+
+@dataclass(frozen=True, eq=False)
+class IRFrame:
+    """Amplitude-only decoding of one frame (:func:`decode_ir`).
+
+    Attributes
+    ----------
+    ir : ndarray, shape (H, W), float32
+        IR image ``min(ir_scale * mean_f a_f, ir_max)``; ``ir_max`` where saturated.
+    amplitude : ndarray, shape (F, H, W), float32
+        Per-frequency amplitude ``a_f``, libfreenect2 units.
+    reason : ndarray, shape (H, W), uint8
+        The flags that need no phase: ``INVALID_LOW_AMPLITUDE``,
+        ``INVALID_SATURATED``, ``INVALID_NONFINITE``.
+    """
+
+    ir: NDArray[np.float32]
+    amplitude: NDArray[np.float32]
+    reason: NDArray[np.uint8]
+
+
+def _demodulate(samples: NDArray[np.float32], profile: ToFProfile) -> NDArray[np.float32]:
+    """``(B, I, Q) = P @ C`` per frequency: shape ``(F, 3, H, W)``, float32."""
+    # einsum's own loop, not BLAS: matmul's threads cost more than the arithmetic on a shared CPU.
+    return np.einsum("rk,fkhw->frhw", profile.demodulation_matrix.astype(np.float32), samples)
+
+
+def _amplitude_and_flags(
+    samples: NDArray[np.float32], i_c: NDArray[np.float32], q_c: NDArray[np.float32], profile: ToFProfile
+) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.uint8], NDArray[np.bool_]]:
+    """Amplitude ``a_f = g_f |I + i Q|``, IR image, amplitude/saturation flags, finite mask."""
+    amplitude = np.multiply(i_c, i_c)
+    amplitude += q_c * q_c
+    np.sqrt(amplitude, out=amplitude)
+    amplitude *= np.asarray(profile.gains, dtype=np.float32)[:, None, None]
+    finite = np.all(np.isfinite(samples), axis=(0, 1))
+    saturated = np.any(samples >= np.float32(profile.saturation_level), axis=(0, 1))
+    a_sum = amplitude.sum(axis=0)
+    low = np.any(amplitude < np.float32(profile.min_amplitude), axis=0)
+    low |= a_sum < np.float32(profile.min_amplitude_sum)
+    reason = _flag(low, INVALID_LOW_AMPLITUDE)
+    reason |= _flag(saturated, INVALID_SATURATED)
+    ir = a_sum
+    ir *= np.float32(profile.ir_scale / profile.n_freqs)
+    np.minimum(ir, np.float32(profile.ir_max), out=ir)
+    # ir <= ir_max: the maximum sets saturated pixels to ir_max.
+    np.maximum(ir, saturated * np.float32(profile.ir_max), out=ir)
+    return amplitude, ir, reason, finite
+
+
+def _flag(mask: NDArray[np.bool_], bit: int) -> NDArray[np.uint8]:
+    """``bit`` where ``mask``, else 0 (arithmetic: boolean indexing is ~20x slower)."""
+    return mask.view(np.uint8) * np.uint8(bit)
+
+
+#: Factor per keep flag (False, True) that blanks discarded values to NaN.
+_NAN_OR_ONE = np.array([np.nan, 1.0], dtype=np.float32)
+#: Offset per exclusion flag (False, True) that moves excluded values out of a min / max.
+_ZERO_OR_INF = np.array([0.0, np.inf], dtype=np.float32)
+
+
+def _blank(values: NDArray[np.float32], keep: NDArray[np.bool_]) -> NDArray[np.float32]:
+    """``values`` where ``keep``, NaN elsewhere."""
+    return values * np.take(_NAN_OR_ONE, keep.view(np.uint8))
+
+
+def decode_ir(raw: ArrayLike, profile: ToFProfile) -> IRFrame:
+    """Amplitudes and IR image of raw samples, without phases or unwrapping.
+
+    The amplitude part of :func:`decode_raw` (same values): ``(I, Q)`` by the
+    demodulation ``P @ C``, ``a_f = g_f |I + i Q|`` and
+    ``IR = min(ir_scale * mean_f a_f, ir_max)``, ``ir_max`` where a sample
+    saturated. What an IR image of a pattern needs, at a fraction of the cost.
+
+    Parameters
+    ----------
+    raw : array_like, shape (F, K, H, W)
+        Raw samples as :func:`simulate_raw` returns them.
+    profile : ToFProfile
+        Sensor parameters.
+
+    Returns
+    -------
+    IRFrame
+    """
+    samples = _raw_array(raw, _check_profile(profile), "raw")
+    demod = _demodulate(samples, profile)
+    i_c, q_c = demod[:, 1], demod[:, 2]
+    amplitude, ir, reason, finite = _amplitude_and_flags(samples, i_c, q_c, profile)
+    if not finite.all():
+        reason[~finite] = INVALID_NONFINITE
+    return IRFrame(ir=ir, amplitude=amplitude, reason=reason)
 
 
 def decode_raw(
@@ -725,8 +1076,9 @@ def decode_raw(
 
     ``(B, I, Q) = P @ C`` per frequency (``P`` =
     :attr:`ToFProfile.demodulation_matrix`), phase ``arg(I + i Q)``, amplitude
-    ``a_f = g_f |I + i Q|``, then :func:`unwrap_phases` and the validity rules of
-    the module docstring.
+    ``a_f = g_f |I + i Q|``, then :func:`unwrap_phases` and the per-pixel
+    validity rules of the module docstring. Flying pixels are a test on
+    neighbourhoods: :func:`filter_flying_pixels`.
 
     Parameters
     ----------
@@ -743,66 +1095,229 @@ def decode_raw(
     -------
     ToFFrame
     """
-    if not isinstance(profile, ToFProfile):
-        raise GlassgaugeError(f"profile: expected a ToFProfile, got {type(profile).__name__}")
-    samples = np.asarray(raw)
-    n_f, n_k = profile.n_freqs, profile.n_steps
-    if samples.ndim != 4 or samples.shape[:2] != (n_f, n_k):
-        raise GlassgaugeError(
-            f"raw: expected shape (F, K, H, W) with F = {n_f} frequencies and K = {n_k} phase "
-            f"steps, got {samples.shape}"
-        )
-    if not np.issubdtype(samples.dtype, np.number):
-        raise GlassgaugeError(f"raw: expected a numeric array, got dtype {samples.dtype}")
+    samples = _raw_array(raw, _check_profile(profile), "raw")
     height, width = samples.shape[2:]
-    norm: F64 | None = None
-    if ray_norm is not None:
-        norm = np.asarray(ray_norm, dtype=np.float64)
-        if norm.shape != (height, width) or not np.all(norm > 0):
-            raise GlassgaugeError(
-                f"ray_norm: expected positive values of shape (H, W) = {(height, width)}, "
-                f"got {norm.shape}"
-            )
-    # float32 like the raw data: phase errors ~1e-7 rad, far below any noise.
-    samples = samples.astype(np.float32, copy=False)
-    finite = np.all(np.isfinite(samples), axis=(0, 1))
-    saturated = np.any(samples >= profile.saturation_level, axis=(0, 1))
-    demod = profile.demodulation_matrix.astype(np.float32)
-    base, i_c, q_c = _combine(demod, samples.transpose(1, 0, 2, 3))
-    amplitude = np.asarray(profile.gains, dtype=np.float32)[:, None, None] * np.sqrt(
-        i_c * i_c + q_c * q_c
-    )
+    norm = _ray_norm(ray_norm, (height, width))
+    demod = _demodulate(samples, profile)
+    base, i_c, q_c = demod[:, 0], demod[:, 1], demod[:, 2]
+    amplitude, ir, reason, finite = _amplitude_and_flags(samples, i_c, q_c, profile)
     phase = np.arctan2(q_c, i_c)
     phase += np.float32(2.0 * np.pi) * (phase < 0)
     distance, consistency = unwrap_phases(phase, profile)
-
-    reason = np.zeros((height, width), dtype=np.uint8)
-    low = np.any(amplitude < profile.min_amplitude, axis=0) | (
-        amplitude.sum(axis=0) < profile.min_amplitude_sum
-    )
-    reason[low] |= INVALID_LOW_AMPLITUDE
-    reason[saturated] |= INVALID_SATURATED
-    tol = profile.unwrap_tolerance_rad(np.nan_to_num(amplitude.max(axis=0)))
-    reason[consistency > tol] |= INVALID_UNWRAP
-    depth = distance if norm is None else distance / norm
-    lo, hi = profile.valid_range_mm
-    reason[(depth < lo) | (depth > hi)] |= INVALID_RANGE
-    # NaN compares false everywhere above; flag it on its own.
-    reason[~finite] = INVALID_NONFINITE
+    # The tolerance clip(s a^e, lo, hi) in float32; a floor keeps 0^e finite.
+    a_max = np.maximum(amplitude.max(axis=0), np.float32(np.finfo(np.float32).tiny))
+    tol = np.power(a_max, np.float32(profile.unwrap_tol_exponent), out=a_max)
+    tol *= np.float32(profile.unwrap_tol_scale)
+    lo, hi = profile.unwrap_tol_range_rad
+    np.clip(tol, np.float32(lo), np.float32(hi), out=tol)
+    reason |= _flag(consistency > tol, INVALID_UNWRAP)
+    dist32 = distance.astype(np.float32)
+    depth = dist32 if norm is None else dist32 / norm
+    lo_mm, hi_mm = profile.valid_range_mm
+    reason |= _flag((depth < np.float32(lo_mm)) | (depth > np.float32(hi_mm)), INVALID_RANGE)
+    if not finite.all():
+        # NaN compares false everywhere above; flag it on its own.
+        reason[~finite] = INVALID_NONFINITE
     valid = reason == 0
-
-    ir = np.minimum(profile.ir_scale * amplitude.mean(axis=0), profile.ir_max)
-    ir[saturated] = profile.ir_max
     return ToFFrame(
-        distance_mm=np.where(valid, distance, np.nan).astype(np.float32),
-        amplitude=amplitude.astype(np.float32),
-        ir=ir.astype(np.float32),
+        distance_mm=_blank(dist32, valid),
+        amplitude=amplitude,
+        ir=ir,
         valid=valid,
         reason=reason,
-        phase_rad=phase.astype(np.float32),
-        offset=base.astype(np.float32),
+        phase_rad=phase,
+        offset=np.ascontiguousarray(base),
         consistency_rad=consistency.astype(np.float32),
-        unwrapped_mm=distance.astype(np.float32),
+        unwrapped_mm=dist32,
+    )
+
+
+def _ray_norm(ray_norm: ArrayLike | None, shape: tuple[int, int]) -> NDArray[np.float32] | None:
+    if ray_norm is None:
+        return None
+    norm = np.asarray(ray_norm, dtype=np.float64)
+    if norm.shape != shape or not np.all(norm > 0):
+        raise GlassgaugeError(
+            f"ray_norm: expected positive values of shape (H, W) = {shape}, got {norm.shape}"
+        )
+    return norm.astype(np.float32)
+
+
+#: 3 x 3 kernels of the window sums: the whole window and the 8 neighbours.
+_BOX3 = np.ones((3, 3), dtype=np.float32)
+_RING3 = np.array([[1, 1, 1], [1, 0, 1], [1, 1, 1]], dtype=np.float32)
+
+
+def _neighbour_sum(x: NDArray[np.float32]) -> NDArray[np.float32]:
+    """Sum over the 3 x 3 window of each interior pixel, shape ``(H - 2, W - 2)``."""
+    return cast(NDArray[np.float32], cv2.filter2D(x, -1, _BOX3, borderType=cv2.BORDER_REPLICATE))[1:-1, 1:-1]
+
+
+def _ring_sum(x: NDArray[np.float32]) -> NDArray[np.float32]:
+    """Sum over the 8 neighbours of each interior pixel, shape ``(H - 2, W - 2)``."""
+    return cast(NDArray[np.float32], cv2.filter2D(x, -1, _RING3, borderType=cv2.BORDER_REPLICATE))[1:-1, 1:-1]
+
+
+def _neighbour_extreme(x: NDArray[np.float32], op: np.ufunc) -> NDArray[np.float32]:
+    """``op`` (``np.fmin`` or ``np.fmax``) over the 3 x 3 window of each interior pixel."""
+    rows = op(op(x[:, :-2], x[:, 1:-1]), x[:, 2:])
+    return cast(NDArray[np.float32], op(op(rows[:-2], rows[1:-1]), rows[2:]))
+
+
+def _max_edge_ok(frame: ToFFrame, usable: NDArray[np.bool_], profile: ToFProfile) -> NDArray[np.bool_]:
+    """libfreenect2's max-edge test on the interior, shape ``(H - 2, W - 2)``."""
+    thr = np.float32(profile.flying_min_amplitude)
+    ok = np.ones((frame.valid.shape[0] - 2, frame.valid.shape[1] - 2), dtype=bool)
+    all_usable = bool(usable.all())
+    for f_idx in range(frame.amplitude.shape[0]):
+        amp = frame.amplitude[f_idx]
+        phase = frame.phase_rad[f_idx]
+        if not all_usable:
+            amp = amp * usable
+            phase = phase.copy()
+            np.copyto(phase, np.float32(0.0), where=~usable)
+        re, im = np.cos(phase), np.sin(phase)
+        re_c, im_c = re[1:-1, 1:-1], im[1:-1, 1:-1]
+        # Neighbours below the threshold are skipped, unless the pixel itself is below it
+        # (only the candidate pixels matter).
+        weak = (amp[1:-1, 1:-1] < thr) & frame.valid[1:-1, 1:-1]
+        masks = [(amp >= thr) & (amp > 0)]
+        if weak.any():
+            masks.append(amp > 0)
+        edges = []
+        for mask in masks:
+            m = mask.astype(np.float32)
+            dot = re_c * _ring_sum(m * re)
+            dot += im_c * _ring_sum(m * im)
+            # sum_n (1 - cos(phi - phi_n)) / 2 over the counted neighbours.
+            e = _ring_sum(m)
+            e -= dot
+            e *= np.float32(0.5)
+            edges.append(e)
+        if len(edges) > 1:
+            edges[0] += weak * (edges[1] - edges[0])
+        ok &= edges[0] < np.float32(profile.flying_max_edge)
+    return ok
+
+
+def filter_flying_pixels(
+    frame: ToFFrame, profile: ToFProfile, *, ray_norm: ArrayLike | None = None
+) -> ToFFrame:
+    """Invalidate flying pixels at depth edges, as libfreenect2's filters do.
+
+    Applies to pixels that passed the per-pixel tests of :func:`decode_raw`,
+    except on the image border (first and last row and column), with the 3 x 3
+    neighbourhood ``n`` of each (``cpu_depth_packet_processor.cpp``,
+    ``filterPixelStage1`` and ``filterPixelStage2``):
+
+    1. max-edge test (``profile.flying_pixel_filter``): per frequency
+       ``e_f = sum_n (1 - cos(phi_f - phi_nf)) / 2`` over the neighbours with
+       ``a_nf >= flying_min_amplitude`` (all neighbours with a phase where the
+       pixel's own ``a_f`` is below it); fails where ``e_f >= flying_max_edge``
+       at any frequency. Saturated and non-finite pixels have no phase (their
+       phasor is 0, as in libfreenect2).
+    2. edge-aware filter (``profile.edge_filter``): with ``s = sum_f a_f`` (0
+       where saturated), the relative IR spread
+       ``rho = std_9(s) / max(mean_9(s), edge_ir_floor)`` over the 3 x 3 window,
+       ``z`` the depth and ``z_lo``, ``z_hi`` the least and greatest ``z`` of the
+       pixel and its neighbours that pass test 1 and the per-pixel tests (the
+       range aside): an edge where ``rho >= edge_ir_rel_std``,
+       ``z - z_lo > edge_close_delta_mm``, ``z_hi - z > edge_far_delta_mm``,
+       ``max(z - z_lo, z_hi - z) > edge_max_delta_mm`` and their mean
+       ``> edge_avg_delta_mm``.
+
+    A pixel that fails either gets ``INVALID_FLYING``. Not modelled: the
+    smoothing of the phasors by the same bilateral filter.
+
+    Parameters
+    ----------
+    frame : ToFFrame
+        A decoded frame (:func:`decode_raw`).
+    profile : ToFProfile
+        Sensor parameters (the ``flying_*`` and ``edge_*`` fields).
+    ray_norm : array_like, shape (H, W), optional
+        ``|(x_u, y_u, 1)|`` per pixel: the depth thresholds then apply to the
+        z-depth ``d / ray_norm`` as in libfreenect2; without it, to the distance.
+
+    Returns
+    -------
+    ToFFrame
+        ``frame`` with ``INVALID_FLYING`` set, ``valid`` cleared and
+        ``distance_mm`` NaN at the flying pixels (``frame`` itself when none).
+    """
+    _check_profile(profile)
+    if not isinstance(frame, ToFFrame):
+        raise GlassgaugeError(f"frame: expected a ToFFrame, got {type(frame).__name__}")
+    height, width = frame.valid.shape
+    norm = _ray_norm(ray_norm, (height, width))
+    if height < 3 or width < 3 or not (profile.flying_pixel_filter or profile.edge_filter):
+        return frame
+    # Work on the bounding box of the candidate pixels and its 1-pixel margin.
+    rows = np.flatnonzero(frame.valid[1:-1, 1:-1].any(axis=1))
+    if rows.size == 0:
+        return frame
+    cols = np.flatnonzero(frame.valid[1:-1, 1:-1].any(axis=0))
+    box = (slice(rows[0], rows[-1] + 3), slice(cols[0], cols[-1] + 3))
+    full_frame, frame = frame, _crop(frame, box)
+    if norm is not None:
+        norm = norm[box]
+    centre = frame.valid[1:-1, 1:-1]
+    usable = (frame.reason & (INVALID_SATURATED | INVALID_NONFINITE)) == 0
+    edge_ok = np.ones(centre.shape, dtype=bool)
+    if profile.flying_pixel_filter:
+        edge_ok = _max_edge_ok(frame, usable, profile)
+    flying = ~edge_ok
+    if profile.edge_filter:
+        s = frame.amplitude.sum(axis=0)
+        if not usable.all():
+            s *= usable
+        s_sum = _neighbour_sum(s)
+        s_sq = _neighbour_sum(s * s)
+        # Population std of the 9 values, as libfreenect2: sqrt(9 sum s^2 - (sum s)^2) / 9.
+        spread = np.maximum(np.float32(9.0) * s_sq - s_sum * s_sum, np.float32(0.0))
+        np.sqrt(spread, out=spread)
+        spread /= np.maximum(s_sum, np.float32(9.0 * profile.edge_ir_floor))
+        z = frame.unwrapped_mm if norm is None else frame.unwrapped_mm / norm
+        z_ok = (frame.reason & ~np.uint8(INVALID_RANGE)) == 0
+        z_ok[1:-1, 1:-1] &= edge_ok
+        z_ok &= z > 0
+        z_c = z[1:-1, 1:-1]
+        # +inf where a neighbour does not count; fmin/fmax skip the NaN of non-finite data.
+        excluded = np.take(_ZERO_OR_INF, (~z_ok).view(np.uint8))
+        z_lo = np.fmin(_neighbour_extreme(z + excluded, np.fmin), z_c)
+        z_hi = np.fmax(_neighbour_extreme(z - excluded, np.fmax), z_c)
+        d_lo = z_c - z_lo
+        d_hi = z_hi - z_c
+        edge = spread >= np.float32(profile.edge_ir_rel_std)
+        edge &= d_lo > np.float32(profile.edge_close_delta_mm)
+        edge &= d_hi > np.float32(profile.edge_far_delta_mm)
+        edge &= np.maximum(d_lo, d_hi) > np.float32(profile.edge_max_delta_mm)
+        edge &= (d_lo + d_hi) * np.float32(0.5) > np.float32(profile.edge_avg_delta_mm)
+        flying |= edge
+    flying &= centre
+    if not flying.any():
+        return full_frame
+    full = np.zeros((height, width), dtype=bool)
+    full[box][1:-1, 1:-1] = flying
+    valid = full_frame.valid & ~full
+    return replace(
+        full_frame,
+        distance_mm=_blank(full_frame.distance_mm, valid),
+        valid=valid,
+        reason=full_frame.reason | _flag(full, INVALID_FLYING),
+    )
+
+
+def _crop(frame: ToFFrame, box: tuple[slice, slice]) -> ToFFrame:
+    """The fields of ``frame`` that the flying-pixel tests read, cut to ``box``."""
+    per_freq = (slice(None), *box)
+    return replace(
+        frame,
+        amplitude=frame.amplitude[per_freq],
+        phase_rad=frame.phase_rad[per_freq],
+        valid=frame.valid[box],
+        reason=frame.reason[box],
+        unwrapped_mm=frame.unwrapped_mm[box],
     )
 
 

@@ -24,19 +24,26 @@ object: the object in its mount in front of the board) the simulator
    returns, so pixels across an edge mix phases (flying pixels);
 4. applies a Gaussian lens blur of ``lens_blur_sigma_px`` to each kind's
    amplitude and amplitude-weighted distance (a blur of the returned light);
-5. hands the returns to :func:`glassgauge.tof.simulate_raw` (3 frequencies x 3
-   phases, shot and read noise, saturation) and :func:`glassgauge.tof.decode_raw`
-   (unwrapping, fusion, validity), and writes z-depth (``d / |(x_u, y_u, 1)|``,
-   0 where invalid) for each of ``n_frames`` depth frames with the board
-   showing ``scene.depth_pattern``, and the IR image of every pattern.
+5. computes the noise-free raw samples of the returns once per condition and
+   pattern (:func:`glassgauge.tof.raw_expectation`, 3 frequencies x 3 phases;
+   the pattern-independent returns once per condition) and draws the shot and
+   read noise and saturation per frame (:func:`glassgauge.tof.add_raw_noise`,
+   the statistics of :func:`glassgauge.tof.simulate_raw`); decodes each of
+   ``n_frames`` depth frames with the board showing ``scene.depth_pattern``
+   (:func:`glassgauge.tof.decode_raw`: unwrapping, fusion, validity; then the
+   driver's flying-pixel and edge filters, :func:`glassgauge.tof.filter_flying_pixels`)
+   and writes z-depth (``d / |(x_u, y_u, 1)|``, 0 where invalid); decodes only
+   the amplitudes of one frame per pattern for the IR images
+   (:func:`glassgauge.tof.decode_ir`).
 
 The emitter is co-located with the camera (``SensorInfo.emitter_baseline_mm = 0``)
 and the light's way back retraces its way out (reciprocity), so the one-way
 distance is half the round trip. Not modelled: light reaching a board point by
 a different route than the one the pixel sees it by (only near the object's
-outline), the glass cylinder's flat end faces, and libfreenect2's flying-pixel
-and edge filters (``tof`` does not model them: flying pixels come out as wrong
-valid depths, marked in ``GroundTruth.masks["mixed"]``).
+outline), the glass cylinder's flat end faces, and the smoothing of the driver's
+bilateral filter. Pixels that mix surfaces are marked in
+``GroundTruth.masks["mixed"]``; the driver's filters remove the flying ones among
+them (``masks["hole_flying"]``), the others stay valid with wrong depths.
 """
 
 from __future__ import annotations
@@ -52,7 +59,7 @@ from numpy.typing import NDArray
 from scipy import ndimage
 
 from glassgauge import tof
-from glassgauge.camera import Intrinsics, pixels_to_rays, ray_norm_factor
+from glassgauge.camera import Intrinsics, pixels_to_rays, ray_norm_factor, undistort_normalized
 from glassgauge.capture import (
     BoardPosition,
     CaptureSet,
@@ -396,24 +403,49 @@ def _trace_object(scene: Scene, rays: F64) -> TraceResult:
 def _sub_pixel_rays(intr: Intrinsics, ss: int) -> F64:
     """Unit rays of ``ss x ss`` sub-pixel samples, shape ``(H*W, ss*ss, 3)``, read-only.
 
-    Cached: undistorting the 2 M sub-pixel positions of a full frame is
-    seconds of work that repeated simulations of one camera share.
+    With ``ss > 1`` the undistorted normalised coordinates of the samples are a
+    cubic-spline interpolation of their exact values
+    (:func:`glassgauge.camera.undistort_normalized`) on the pixel grid grown by
+    ``_RAY_GRID_MARGIN`` pixels: within 1.1e-4 px of the exact undistortion over
+    the Kinect v2 image, full size or downsampled 4x (measured), far below the
+    ``1/ss`` px spacing of the samples,
+    at a quarter of the cost of undistorting the 2 M samples one by one. Cached:
+    repeated simulations of one camera share the rays.
     """
+    v, u = np.mgrid[0 : intr.height, 0 : intr.width].astype(np.float64)
+    if ss == 1:
+        rays = pixels_to_rays(np.stack([u, v], axis=-1).reshape(-1, 1, 2), intr)
+        rays.setflags(write=False)
+        return rays
     off = (np.arange(ss) + 0.5) / ss - 0.5
     du, dv = np.meshgrid(off, off, indexing="xy")
-    v, u = np.mgrid[0 : intr.height, 0 : intr.width].astype(np.float64)
-    uv = np.stack([u.reshape(-1, 1) + du.reshape(1, -1), v.reshape(-1, 1) + dv.reshape(1, -1)], axis=-1)
-    rays = pixels_to_rays(uv, intr)
+    m = _RAY_GRID_MARGIN
+    gv, gu = np.mgrid[-m : intr.height + m, -m : intr.width + m].astype(np.float64)
+    grid = undistort_normalized(np.stack([(gu - intr.cx) / intr.fx, (gv - intr.cy) / intr.fy], axis=-1), intr)
+    rows = v.reshape(-1, 1) + dv.reshape(1, -1) + m
+    cols = u.reshape(-1, 1) + du.reshape(1, -1) + m
+    coords = np.stack([rows.ravel(), cols.ravel()])
+    rays = np.ones((coords.shape[1], 3))
+    for axis in range(2):
+        rays[:, axis] = ndimage.map_coordinates(grid[..., axis], coords, order=3, mode="nearest")
+    rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
+    rays = rays.reshape(intr.height * intr.width, ss * ss, 3)
     rays.setflags(write=False)
     return rays
 
 
+#: Pixels around the image in the grid that the sub-pixel rays are interpolated from
+#: (keeps the spline's boundary effects outside the image).
+_RAY_GRID_MARGIN = 6
+
+
 class _Returns:
-    """Per-pixel merged returns of one condition, ready for ``tof.simulate_raw``.
+    """Per-pixel merged returns of one condition, ready for ``tof.raw_expectation``.
 
     The returns that do not depend on the board's pattern (mount, background,
-    specular) are merged and blurred once; the board's returns are merged per
-    pattern from the board sub-rays only (``np.bincount`` over their pixels).
+    specular) are merged and blurred once, and so are their raw samples
+    (:meth:`expectation`); the board's returns are merged per pattern from the
+    board sub-rays only (``np.bincount`` over their pixels).
     """
 
     def __init__(self, sub: SubRays, scene: Scene, hw: tuple[int, int]) -> None:
@@ -463,6 +495,7 @@ class _Returns:
             if a.any():
                 self.labels.append(label)
                 self.static.append(self._merge_dense(d, a))
+        self._static_raw: dict[tof.ToFProfile, F32] = {}
 
     def _finish(self, ad_pix: F64, a_pix: F64) -> tuple[F64, F64]:
         """Lens blur of a merged return and its amplitude-weighted distance."""
@@ -491,18 +524,42 @@ class _Returns:
         ad_pix = np.bincount(pix, weights=a * dist, minlength=m) / self.n_sub
         return self._finish(ad_pix, a_pix)
 
+    def _board_pairs(self, pattern: str) -> list[tuple[F64, F64]]:
+        pairs = [self._merge_sparse(entry, pattern) for entry in self.board]
+        if self.multipath is not None:
+            pairs.append(self._merge_sparse(self.multipath, pattern))
+        return pairs
+
     def stacks(self, pattern: str) -> tuple[F64, F64]:
         """Distances and amplitudes ``(R, H, W)`` of the returns under ``pattern``.
 
         The returns are those of :attr:`labels` (names of ``KIND_NAMES``), in order.
         """
-        pairs = [self._merge_sparse(entry, pattern) for entry in self.board]
-        if self.multipath is not None:
-            pairs.append(self._merge_sparse(self.multipath, pattern))
-        pairs.extend(self.static)
+        pairs = self._board_pairs(pattern) + self.static
         if not pairs:
             return np.zeros((1, *self.hw)), np.zeros((1, *self.hw))
         return np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
+
+    def expectation(self, pattern: str, profile: tof.ToFProfile) -> F32:
+        """Noise-free raw samples ``(F, K, H, W)`` under ``pattern`` (``tof.raw_expectation``).
+
+        The samples are linear in the returns: those of the pattern-independent
+        returns (with the ambient offset) are computed once and the board's added.
+        """
+        if profile not in self._static_raw:
+            pairs = self.static or [(np.zeros(self.hw), np.zeros(self.hw))]
+            dist = np.stack([p[0] for p in pairs])
+            amp = np.stack([p[1] for p in pairs])
+            self._static_raw[profile] = tof.raw_expectation(dist, amp, profile)
+        static = self._static_raw[profile]
+        pairs = self._board_pairs(pattern)
+        if not pairs:
+            return static.copy()
+        dist = np.stack([p[0] for p in pairs])
+        amp = np.stack([p[1] for p in pairs])
+        board = tof.raw_expectation(dist, amp, profile, ambient=False)
+        board += static
+        return board
 
 
 def _lens_blur(a: F64, ad: F64, sigma: float) -> tuple[F64, F64]:
@@ -529,46 +586,44 @@ def _lens_blur(a: F64, ad: F64, sigma: float) -> tuple[F64, F64]:
 
 
 def _frames(
-    returns: _Returns,
-    pattern: str,
+    mean: F32,
     count: int,
     profile: tof.ToFProfile,
     rng: np.random.Generator,
     norm: F64,
     noise: bool,
 ) -> Iterator[tof.ToFFrame]:
-    """``count`` decoded frames of the board showing ``pattern``, one at a time.
+    """``count`` decoded depth frames of the noise-free samples ``mean`` (:meth:`_Returns.expectation`).
 
-    :func:`tof.simulate_raw` costs in proportion to the number of returns per
-    pixel, and most pixels have one: the whole image goes through it with each
-    pixel's returns folded into one (exact where there is one), then the few
-    pixels with several returns again with all of them (as a ``(R, 1, M)``
-    strip), overwriting the first. Its model is per pixel, so the statistics
-    are those of one call with every return.
+    The scene is static: the noise level is computed once and each frame draws
+    only its noise (:func:`tof.add_raw_noise`), the same statistics as a
+    :func:`tof.simulate_raw` per frame. Each frame is decoded and
+    flying-pixel filtered (:func:`tof.filter_flying_pixels`) as the driver does.
     """
-    dist, amp = returns.stacks(pattern)
-    h, w = returns.hw
-    present = amp > 0
-    d1 = (dist * present).sum(axis=0, keepdims=True)
-    a1 = amp.sum(axis=0, keepdims=True)
-    multi = np.flatnonzero(present.sum(axis=0).reshape(-1) > 1)
-    d_multi = dist.reshape(dist.shape[0], 1, -1)[:, :, multi]
-    a_multi = amp.reshape(amp.shape[0], 1, -1)[:, :, multi]
 
-    def one(generator: np.random.Generator | None) -> tof.ToFFrame:
-        raw = tof.simulate_raw(d1, a1, profile, generator, noise=noise)
-        if multi.size:
-            flat = raw.reshape(profile.n_freqs, profile.n_steps, h * w)
-            flat[:, :, multi] = tof.simulate_raw(d_multi, a_multi, profile, generator, noise=noise)[:, :, 0, :]
-        return tof.decode_raw(raw, profile, ray_norm=norm)
+    def decode(raw: F32) -> tof.ToFFrame:
+        frame = tof.decode_raw(raw, profile, ray_norm=norm)
+        return tof.filter_flying_pixels(frame, profile, ray_norm=norm)
 
     if not noise:
-        frame = one(None)
+        sat = np.float32(profile.saturation_level)
+        frame = decode(np.clip(mean, -sat, sat))
         for _ in range(count):
             yield frame
         return
+    sigma = tof.raw_noise_sigma(mean, profile)
     for _ in range(count):
-        yield one(rng)
+        yield decode(tof.add_raw_noise(mean, profile, rng, sigma=sigma))
+
+
+def _ir_image(mean: F32, profile: tof.ToFProfile, rng: np.random.Generator, noise: bool) -> F32:
+    """One IR image of the noise-free samples ``mean``: amplitudes only (:func:`tof.decode_ir`)."""
+    if noise:
+        raw = tof.add_raw_noise(mean, profile, rng)
+    else:
+        sat = np.float32(profile.saturation_level)
+        raw = np.clip(mean, -sat, sat, out=mean)
+    return tof.decode_ir(raw, profile).ir
 
 
 def _zdepth(frame: tof.ToFFrame, norm: F64) -> F32:
@@ -582,6 +637,7 @@ _HOLE_CAUSES = (
     ("hole_saturated", tof.INVALID_SATURATED),
     ("hole_unwrap", tof.INVALID_UNWRAP),
     ("hole_range", tof.INVALID_RANGE),
+    ("hole_flying", tof.INVALID_FLYING),
 )
 
 
@@ -600,8 +656,9 @@ def simulate_frames(
 ) -> list[tof.ToFFrame]:
     """Decoded ToF frames of one condition, for noise studies and tests.
 
-    The same returns as :func:`simulate_capture` (trace, merge, blur), handed
-    ``count`` times to :func:`glassgauge.tof.simulate_raw` with fresh noise.
+    The same returns and sensor as :func:`simulate_capture` (trace, merge,
+    blur; ``count`` draws of fresh noise, decoding and the driver's flying-pixel
+    filters).
 
     Parameters
     ----------
@@ -636,7 +693,8 @@ def simulate_frames(
     rng = np.random.default_rng(scene.seed if seed is None else seed)
     returns = _Returns(sub, scene, intr.shape)
     norm = ray_norm_factor(intr)
-    return list(_frames(returns, pattern, count, _profile(scene), rng, norm, scene.noise.enabled))
+    profile = _profile(scene)
+    return list(_frames(returns.expectation(pattern, profile), count, profile, rng, norm, scene.noise.enabled))
 
 
 def simulate_capture(scene: Scene, *, seed: int | None = None, progress: bool = False) -> CaptureSet:
@@ -702,21 +760,12 @@ def simulate_capture(scene: Scene, *, seed: int | None = None, progress: bool = 
                 sub = object_subs.pop(i_pos)
             returns = _Returns(sub, scene, hw)
             if cond == "object":
-                mix, spec = _mixing(returns, scene.depth_pattern, reach)
+                mix, spec = _mixing(returns, returns.stacks(scene.depth_pattern)[1], reach)
                 mixed |= mix
                 specular |= spec
+            mean = returns.expectation(scene.depth_pattern, profile)
             depth = np.empty((scene.n_frames, *hw), dtype=np.float32)
-            for i, frame in enumerate(
-                _frames(
-                    returns,
-                    scene.depth_pattern,
-                    scene.n_frames,
-                    profile,
-                    rng,
-                    norm,
-                    scene.noise.enabled,
-                )
-            ):
+            for i, frame in enumerate(_frames(mean, scene.n_frames, profile, rng, norm, scene.noise.enabled)):
                 depth[i] = _zdepth(frame, norm)
                 if cond == "object":
                     for name, flag in _HOLE_CAUSES:
@@ -726,7 +775,7 @@ def simulate_capture(scene: Scene, *, seed: int | None = None, progress: bool = 
                     bar.update(1)
             ir = np.empty((len(patterns), *hw), dtype=np.float32)
             for j, pattern in enumerate(patterns):
-                ir[j] = next(_frames(returns, pattern, 1, profile, rng, norm, scene.noise.enabled)).ir
+                ir[j] = _ir_image(returns.expectation(pattern, profile), profile, rng, scene.noise.enabled)
                 if bar is not None:
                     bar.update(1)
             conds[cond] = Condition(depth_mm=depth, ir=ir)
@@ -812,15 +861,15 @@ def _dilate(mask: NDArray[np.bool_], radius: int) -> NDArray[np.bool_]:
     return np.asarray(ndimage.binary_dilation(mask, structure=np.ones((2 * radius + 1,) * 2, dtype=bool)))
 
 
-def _mixing(returns: _Returns, pattern: str, reach: int) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+def _mixing(returns: _Returns, amp: F64, reach: int) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
     """Mixed and specular pixels of one condition, shape (H, W).
 
-    Mixed: at least two kinds of diffuse return each bring more than
+    ``amp`` holds the amplitudes of ``returns.labels`` under the depth pattern,
+    ``(R, H, W)``. Mixed: at least two kinds of diffuse return each bring more than
     ``_MIX_RATIO`` of the pixel's light (after the lens blur; its phase error is
     then above ``_MIX_RATIO`` rad), or one kind spans paths more than
     ``_MIXED_SPREAD_MM`` apart within the pixel. Specular: any specular light.
     """
-    _, amp = returns.stacks(pattern)
     labels = returns.labels
     total = amp.sum(axis=0)
     # Multipath is its own error, not an edge: it does not make a pixel mixed.
@@ -898,7 +947,6 @@ def _ground_truth(
             masks[name] = count / n_object_frames >= 0.5
             any_hole |= masks[name]
         masks["hole"] = any_hole
-        masks["hole_flying"] = any_hole & mixed
     origin_ex_ey = {}
     for placement in scene.positions:
         o, ex, ey, nz = placement.frame(scene.board)
@@ -927,9 +975,12 @@ def _ground_truth(
                 f"its paths span more than {_MIXED_SPREAD_MM} mm (flying pixels; object condition, "
                 "depth pattern)"
             ),
-            "hole_<cause>": "invalid for this cause in at least half of the object-condition depth frames",
+            "hole_<cause>": (
+                "invalid for this cause (low_amplitude, saturated, unwrap, range, flying) in at least half "
+                "of the object-condition depth frames"
+            ),
             "hole": "any hole_<cause>",
-            "hole_flying": "hole at a mixed pixel",
+            "hole_flying": "removed by the driver's flying-pixel and edge filters (tof.filter_flying_pixels)",
         },
         "path_mm": (
             "noise-free one-way ToF distance of the centre ray, object condition; z-depth = path / |(x_u, y_u, 1)|"
