@@ -204,3 +204,39 @@ def test_patch_depth_rejects_bad_input():
         patch_depth(d, holes.astype(np.uint8), method="telea")
     with pytest.raises(GlassgaugeError, match="holes"):
         patch_depth(d, holes[:10], method="telea")
+
+
+# --- specular contamination ---------------------------------------------------
+
+
+def test_detect_specular_flags_brighter_than_reference_and_saturated():
+    from glassgauge.patching import detect_specular
+
+    ref = np.full((20, 30), 1000.0, np.float32)
+    obj = 0.845 * ref  # plain transmission: never contaminated
+    obj[5, 5] = 1200.0  # brighter than without the object: a second return
+    obj[15, 20] = 65535.0  # saturated
+    mask = detect_specular(obj, ref, dilate_px=0)
+    assert mask.sum() == 2 and mask[5, 5] and mask[15, 20]
+    grown = detect_specular(obj, ref, dilate_px=2)
+    assert grown[3:8, 3:8].all() and grown.sum() == 2 * 25
+
+
+def test_detect_specular_transmission_alone_is_clean():
+    from glassgauge.patching import detect_specular
+
+    rng = np.random.default_rng(0)
+    ref = rng.uniform(500, 3000, (40, 50))
+    assert not detect_specular(0.845 * ref, ref).any()
+
+
+def test_detect_specular_bad_inputs():
+    from glassgauge.patching import detect_specular
+
+    ref = np.ones((4, 5))
+    with pytest.raises(GlassgaugeError, match="ir_reference"):
+        detect_specular(ref, np.ones((4, 6)))
+    with pytest.raises(GlassgaugeError, match="ratio_max"):
+        detect_specular(ref, ref, ratio_max=0.0)
+    with pytest.raises(GlassgaugeError, match="dilate_px"):
+        detect_specular(ref, ref, dilate_px=-1)

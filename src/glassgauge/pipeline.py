@@ -3,9 +3,11 @@
 Stages (each timed into ``Measurement.timings_s``)::
 
     depth      average the object depth frames of board position 1, z -> path
-    patching   detect holes and fill them (``glassgauge.patching``)
+    holes      invalid depth and specular contamination (``glassgauge.patching``)
     light_paths decode every IR stack, calibrate both board positions, build
                V1, B1, B2, V2, D per pixel (``glassgauge.reconstruct``)
+    patching   fill the object's holes in the excess path and the board
+               points (:func:`patch_light_paths`)
     reconstruct front and back surfaces, thickness, uncertainty
 
 :func:`measure` is the Python API behind ``glassgauge measure`` and
@@ -29,7 +31,7 @@ from glassgauge.capture import CaptureSet, Material, read_capture
 from glassgauge.errors import GlassgaugeError
 from glassgauge.measurement import Measurement
 
-__all__ = ["MeasureParams", "measure", "measure_directory", "run_demo"]
+__all__ = ["DEFAULT_PATCHER", "MeasureParams", "measure", "measure_directory", "patch_light_paths", "run_demo"]
 
 F64 = NDArray[np.float64]
 
@@ -43,6 +45,10 @@ def _finite_above(name: str, value: float | None, above: float) -> None:
         raise GlassgaugeError(f"{name}: expected a value > {above}, got {value!r}")
 
 
+#: Patcher of the pipeline: best thickness inside former holes (BENCHMARKS.md, "Patching in the pipeline").
+DEFAULT_PATCHER = "ns"
+
+
 @dataclass(frozen=True)
 class MeasureParams:
     """Settings of one measurement, shared by the API, the CLI and the report.
@@ -53,7 +59,8 @@ class MeasureParams:
         Reconstruction solver (docs/solver.md).
     patcher : str
         Hole-patching method, a key of ``glassgauge.patching.METHODS``, or
-        ``"none"`` to reconstruct from the unpatched map.
+        ``"none"`` to leave the object's holes unmeasured; ``"default"`` is
+        :data:`DEFAULT_PATCHER`.
     n, n_group : float or None
         Phase and group refractive index; None takes the capture's material,
         and when that has none either the index is estimated from
@@ -90,12 +97,12 @@ class MeasureParams:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        from glassgauge.patching import DEFAULT_METHOD, METHODS
+        from glassgauge.patching import METHODS
 
         if self.solver not in ("default", "paper"):
             raise GlassgaugeError(f"solver: expected 'default' or 'paper', got {self.solver!r}")
         if self.patcher == "default":
-            object.__setattr__(self, "patcher", DEFAULT_METHOD)
+            object.__setattr__(self, "patcher", DEFAULT_PATCHER)
         if self.patcher != "none" and self.patcher not in METHODS:
             raise GlassgaugeError(
                 f"patcher: expected 'none' or one of {sorted(METHODS)}, got {self.patcher!r}"
@@ -161,19 +168,6 @@ def _material(capture: CaptureSet, params: MeasureParams) -> Material | None:
     return Material(n=n if n is not None else n_g, n_group=n_g if n_g is not None else n)
 
 
-def _hole_sigma(sigma: F64, holes: NDArray[np.bool_]) -> F64:
-    """Path-length sigma inside patched holes: twice the median of the valid sigma.
-
-    A filled pixel carries no measurement of its own; doubling the typical
-    frame-average sigma is a deliberate, documented inflation (docs/pipeline.md).
-    """
-    out = np.array(sigma, dtype=np.float64)
-    good = np.isfinite(out) & ~holes
-    fill = 2.0 * float(np.median(out[good])) if good.any() else np.inf
-    out[holes] = fill
-    return out
-
-
 def measure(
     capture: CaptureSet,
     params: MeasureParams | None = None,
@@ -204,7 +198,7 @@ def measure(
         Thickness, uncertainty, surfaces, intermediate maps and timings.
     """
     from glassgauge.camera import path_to_zdepth
-    from glassgauge.patching import DipParams, detect_holes, patch_depth
+    from glassgauge.patching import DipParams
     from glassgauge.patterns import decode_board
     from glassgauge.reconstruct import (
         SolverParams,
@@ -228,28 +222,22 @@ def measure(
     with timer.stage("depth"):
         path_mm, sigma_mm, _count = depth_stack_to_path(first.object.depth_mm, sensor)
         depth_before = np.asarray(path_to_zdepth(path_mm, intr), dtype=np.float64)
+    with timer.stage("holes"):
+        holes = _find_holes(capture, depth_before)
+        path_holes = np.where(holes, np.nan, path_mm)
+    with timer.stage("light_paths"):
+        paths = light_paths_from_capture(capture, object_path_mm=path_holes, object_sigma_mm=sigma_mm)
+        decoded = decode_board(first.object.ir, capture.board)
     with timer.stage("patching"):
-        holes = detect_holes(depth_before, range_mm=sensor.valid_range_mm)
-        if params.patcher == "none" or not holes.any():
-            patched_path = path_mm
-        else:
-            guide = _white_ir(capture)
+        filled = np.zeros(intr.shape, dtype=bool)
+        if params.patcher != "none":
             dip: DipParams | None = None
             if params.patcher.startswith("cnn"):
                 dip = DipParams(seed=params.seed, progress=progress)
                 if params.cnn_steps is not None:
                     dip = _replace(dip, steps=params.cnn_steps)
-            patched_path = np.asarray(
-                patch_depth(path_mm, holes, method=params.patcher, guide=guide, params=dip),
-                dtype=np.float64,
-            )
-        sigma_used = _hole_sigma(sigma_mm, holes) if params.patcher != "none" else sigma_mm
-        depth_after = np.asarray(path_to_zdepth(patched_path, intr), dtype=np.float64)
-    with timer.stage("light_paths"):
-        paths = light_paths_from_capture(
-            capture, object_path_mm=patched_path, object_sigma_mm=sigma_used
-        )
-        decoded = decode_board(first.object.ir, capture.board)
+            paths, filled = patch_light_paths(paths, holes, params.patcher, dip, guide=_white_ir(capture, "object"))
+        depth_after = np.asarray(path_to_zdepth(np.where(filled, paths.path_mm, path_holes), intr), dtype=np.float64)
     with timer.stage("reconstruct"):
         known_region = None
         if params.known_region is not None:
@@ -321,12 +309,150 @@ def _replace(obj: Any, **changes: Any) -> Any:
     return replace(obj, **changes)
 
 
-def _white_ir(capture: CaptureSet) -> F64 | None:
-    """IR image of the all-white board frame at position 1 through the object."""
+def _white_ir(capture: CaptureSet, condition: str) -> F64 | None:
+    """IR image of the all-white board frame at position 1 (``object`` or ``reference``)."""
     names = capture.board.pattern_names()
     if "white" not in names:
         return None
-    return np.asarray(capture.positions[0].object.ir[names.index("white")], dtype=np.float64)
+    stack = getattr(capture.positions[0], condition).ir
+    return np.asarray(stack[names.index("white")], dtype=np.float64)
+
+
+#: Growth of specular cores at 512 px image width (docs/patching.md, the biased ring).
+SPECULAR_DILATE_PX_AT_512 = 8
+
+
+def _find_holes(capture: CaptureSet, depth_z_mm: F64) -> NDArray[np.bool_]:
+    """Invalid depth (0/NaN/out of range) plus specularly contaminated pixels."""
+    from glassgauge.patching import detect_holes, detect_specular
+
+    sensor = capture.sensor
+    holes = detect_holes(depth_z_mm, range_mm=sensor.valid_range_mm)
+    ir_obj, ir_ref = _white_ir(capture, "object"), _white_ir(capture, "reference")
+    if ir_obj is not None and ir_ref is not None:
+        dilate = max(1, round(SPECULAR_DILATE_PX_AT_512 * sensor.intrinsics.width / 512))
+        holes |= detect_specular(ir_obj, ir_ref, dilate_px=dilate)
+    return holes
+
+
+def _fill_board_points(
+    board_mm: F64, rays: F64, missing: NDArray[np.bool_], fill: Callable[[F64], F64]
+) -> F64:
+    """Board points where decoding failed, from the smooth lateral offset and the board plane.
+
+    Every board point of one position lies on that board's plane
+    ``N . B = c`` (fitted exactly to the decoded points). The lateral offset
+    ``O = B - (B . V1) V1`` of the exit ray is smooth over the object, so it
+    is filled per coordinate; then ``B = O + lam V1`` with
+    ``lam = (c - N . O) / (N . V1)``, the intersection with the plane.
+    """
+    finite = np.isfinite(board_mm).all(axis=-1)
+    pts = board_mm[finite]
+    centre = pts.mean(axis=0)
+    normal = np.linalg.svd(pts - centre, full_matrices=False)[2][-1]
+    along = np.einsum("...i,...i->...", board_mm, rays)
+    offset = board_mm - along[..., None] * rays
+    for axis in range(3):
+        offset[..., axis] = fill(np.where(finite, offset[..., axis], np.nan))
+    lam = (normal @ centre - offset @ normal) / (rays @ normal)
+    out = np.array(board_mm, dtype=np.float64)
+    out[missing] = (offset + lam[..., None] * rays)[missing]
+    return out
+
+
+def patch_light_paths(
+    paths: Any,
+    holes: NDArray[np.bool_],
+    method: str,
+    dip: Any = None,
+    *,
+    guide: F64 | None = None,
+) -> tuple[Any, NDArray[np.bool_]]:
+    """Fill depth holes on the object in the domain of the smooth linear quantities.
+
+    The ToF length ``D`` of a pixel seen through glass varies with the board's
+    distance, but its excess over the board-point projection,
+    ``E = D - B1 . V1`` (physics.md section 4), and the board points ``B_k``
+    themselves vary smoothly over the object. So the holes inside the convex
+    hull of the object's measured pixels are filled in ``E`` and, where decoding failed
+    too (saturated IR), in each coordinate of every ``B_k``, with the
+    ``glassgauge.patching`` method ``method``; then ``D = B1 . V1 + E``. A
+    filled pixel carries no measurement of its own: its path sigma is twice
+    the median of the measured pixels' (docs/pipeline.md).
+
+    Parameters
+    ----------
+    paths : LightPaths
+        Light paths from the unpatched depth (holes NaN).
+    holes : ndarray of bool, shape (H, W)
+        Depth holes (``_find_holes``).
+    method : str
+        Key of ``glassgauge.patching.METHODS``.
+    dip : DipParams, optional
+        Parameters of the CNN methods.
+    guide : ndarray, shape (H, W), optional
+        IR image for guided methods.
+
+    Returns
+    -------
+    (LightPaths, ndarray of bool)
+        The patched light paths and the mask of filled pixels.
+    """
+    from skimage.morphology import convex_hull_image
+
+    from glassgauge.patching import patch_depth
+    from glassgauge.reconstruct import compute_light_paths
+
+    measured = np.asarray(paths.valid, dtype=bool)
+    # Holes inside the convex hull of the object's measured pixels (a specular spot can touch its rim).
+    target = np.asarray(convex_hull_image(measured), dtype=bool) & ~measured & holes
+    if not target.any():
+        return paths, target
+    rows, cols = np.nonzero(target | measured)
+    margin = 8
+    r0, r1 = max(rows.min() - margin, 0), min(rows.max() + margin + 1, target.shape[0])
+    c0, c1 = max(cols.min() - margin, 0), min(cols.max() + margin + 1, target.shape[1])
+    win = (slice(r0, r1), slice(c0, c1))
+    # Only the object's own pixels feed the fill: everything else in the window is a hole too.
+    unknown = ~measured[win]
+    crop_guide = None if guide is None else guide[win]
+
+    def fill(values: F64) -> F64:
+        out = np.array(values, dtype=np.float64)
+        crop = np.where(unknown, np.nan, out[win])
+        patched = np.asarray(
+            patch_depth(crop, unknown, method=method, guide=crop_guide, params=dip), dtype=np.float64
+        )
+        out[win] = np.where(target[win], patched, out[win])
+        return out
+
+    rays = np.asarray(paths.rays)
+    board = np.array(paths.board_mm, dtype=np.float64)
+    for k in range(board.shape[0]):
+        missing = target & ~np.isfinite(board[k]).all(axis=-1)
+        if missing.any():
+            board[k] = _fill_board_points(board[k], rays, missing, fill)
+    projection = np.einsum("...i,...i->...", board[0], rays)
+    excess = fill(np.where(measured, paths.path_mm - np.einsum("...i,...i->...", paths.board1_mm, rays), np.nan))
+    path = np.where(target, projection + excess, paths.path_mm)
+    sigma_path = np.array(paths.sigma_path_mm, dtype=np.float64)
+    good = measured & np.isfinite(sigma_path)
+    sigma_path[target] = 2.0 * float(np.median(sigma_path[good])) if good.any() else np.inf
+    sigma_board = np.array(paths.sigma_board_mm, dtype=np.float64)
+    for k in range(sigma_board.shape[0]):
+        ok = measured & np.isfinite(sigma_board[k])
+        sigma_board[k][target] = 2.0 * float(np.median(sigma_board[k][ok])) if ok.any() else np.inf
+    patched = compute_light_paths(
+        rays,
+        board,
+        path,
+        sigma_path_mm=sigma_path,
+        sigma_board_mm=sigma_board,
+        valid=measured | target,
+        mount=paths.mount,
+        sigma_board_floor_mm=paths.sigma_board_floor_mm,
+    )
+    return patched, target & np.asarray(patched.valid, dtype=bool)
 
 
 def measure_directory(

@@ -12,7 +12,8 @@ from glassgauge.errors import GlassgaugeError
 STAGE_LABELS = {
     "simulate": "simulating the capture",
     "depth": "averaging depth frames",
-    "patching": "patching depth holes",
+    "holes": "finding depth holes",
+    "patching": "patching holes on the object",
     "light_paths": "decoding board patterns and light paths",
     "reconstruct": "reconstructing surfaces and thickness",
     "report": "writing outputs and report",
@@ -21,7 +22,8 @@ STAGE_LABELS = {
 
 def add_measure_options(parser: argparse.ArgumentParser) -> None:
     """Options that map onto :class:`glassgauge.pipeline.MeasureParams`."""
-    from glassgauge.patching import DEFAULT_METHOD, METHODS
+    from glassgauge.patching import METHODS
+    from glassgauge.pipeline import DEFAULT_PATCHER
 
     parser.add_argument("--out", required=True, type=Path, help="output directory (must not exist)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing output directory")
@@ -30,8 +32,8 @@ def add_measure_options(parser: argparse.ArgumentParser) -> None:
         help="reconstruction solver (default: %(default)s)",
     )
     parser.add_argument(
-        "--patcher", choices=("none", *sorted(METHODS)), default=DEFAULT_METHOD,
-        help="depth-hole patching method (default: %(default)s)",
+        "--patcher", choices=("none", *sorted(METHODS)), default=DEFAULT_PATCHER,
+        help="method that fills the object's depth holes (default: %(default)s)",
     )
     parser.add_argument("--n", type=float, help="phase refractive index (Snell); default: capture's")
     parser.add_argument("--n-group", type=float, help="group index (time of flight); default: --n")

@@ -40,7 +40,7 @@ from glassgauge.patching.classical import (
     fill_ns,
     fill_telea,
 )
-from glassgauge.patching.holes import detect_holes
+from glassgauge.patching.holes import detect_holes, detect_specular
 from glassgauge.patching.params import DipParams
 
 if TYPE_CHECKING:
@@ -53,6 +53,7 @@ __all__ = [
     "DipParams",
     "DipResult",
     "detect_holes",
+    "detect_specular",
     "fit_dip",
     "patch_depth",
     "patch_dip",

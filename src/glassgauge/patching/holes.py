@@ -28,7 +28,7 @@ from scipy import ndimage
 
 from glassgauge.errors import GlassgaugeError
 
-__all__ = ["as_depth_image", "detect_holes"]
+__all__ = ["as_depth_image", "detect_holes", "detect_specular"]
 
 
 def as_depth_image(depth_mm: ArrayLike, name: str = "depth_mm") -> NDArray[np.float32]:
@@ -125,3 +125,57 @@ def detect_holes(
     if dilate_px > 0 and holes.any():
         holes = ndimage.binary_dilation(holes, structure=np.ones((3, 3), bool), iterations=int(dilate_px))
     return np.asarray(holes, dtype=bool)
+
+
+def detect_specular(
+    ir_object: ArrayLike,
+    ir_reference: ArrayLike,
+    *,
+    ratio_max: float = 1.0,
+    saturation: float = 65535.0,
+    dilate_px: int = 8,
+) -> NDArray[np.bool_]:
+    """Pixels whose depth is contaminated by a specular glass return.
+
+    A transparent object only removes light from the board's return
+    (transmission ``T < 1``: about 0.845 for glass at normal incidence), so
+    where the IR image with the object is brighter than without it,
+    ``I_obj / I_ref > ratio_max``, or saturated, a second return (the
+    specular reflection of the emitter on a glass surface) is mixed in. Its
+    phase error reaches ``asin(r)`` for a relative amplitude ``r``
+    (physics.md section 2), and the lobe's tail biases pixels around the
+    detected core, so the core is grown by ``dilate_px`` pixels.
+
+    Parameters
+    ----------
+    ir_object, ir_reference : array_like, shape (H, W)
+        IR images of the same board frame (e.g. all-white) at the same board
+        position, with and without the object, in sensor units.
+    ratio_max : float
+        Largest plausible brightness ratio without contamination (> 0).
+    saturation : float
+        IR value that marks a saturated pixel (Kinect v2: 65535).
+    dilate_px : int
+        Growth of the detected core (chessboard distance, pixels); about 8 at
+        512 x 424 covers the biased ring measured on the simulator
+        (docs/patching.md).
+
+    Returns
+    -------
+    ndarray of bool, shape (H, W)
+        ``True`` where the depth should be treated as a hole.
+    """
+    obj = as_depth_image(ir_object, "ir_object").astype(np.float64)
+    ref = as_depth_image(ir_reference, "ir_reference").astype(np.float64)
+    if obj.shape != ref.shape:
+        raise GlassgaugeError(f"ir_reference: expected shape {obj.shape} like ir_object, got {ref.shape}")
+    if not (np.isfinite(ratio_max) and ratio_max > 0):
+        raise GlassgaugeError(f"ratio_max: expected a positive ratio, got {ratio_max!r}")
+    if isinstance(dilate_px, bool) or not isinstance(dilate_px, int | np.integer) or dilate_px < 0:
+        raise GlassgaugeError(f"dilate_px: expected a non-negative integer, got {dilate_px!r}")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        core = (obj >= saturation) | ((ref > 0) & (obj > ratio_max * ref))
+    core &= np.isfinite(obj)
+    if dilate_px > 0 and core.any():
+        core = ndimage.binary_dilation(core, structure=np.ones((3, 3), bool), iterations=int(dilate_px))
+    return np.asarray(core, dtype=bool)
