@@ -432,3 +432,19 @@ def test_depth_stack_to_path_converts_z_and_keeps_uncertainty_of_the_mean():
     assert count[3, 4] == 5 and count[0, 0] == 6
     np.testing.assert_allclose(path[3, 4], z[1:, 3, 4].mean() * k[3, 4], rtol=1e-6)
     np.testing.assert_allclose(sigma[3, 4], z[1:, 3, 4].std(ddof=1) * k[3, 4] / np.sqrt(5), rtol=1e-5)
+
+
+def test_single_frame_uncertainty_comes_from_the_sensor_noise_model():
+    from glassgauge.camera import ray_norm_factor
+    from glassgauge.capture import SensorInfo
+    from glassgauge.reconstruct import depth_stack_to_path
+    from glassgauge.tof import axial_noise_mm
+
+    z = np.full((1, SMALL.height, SMALL.width), 1000.0, np.float32)
+    path, sigma, count = depth_stack_to_path(z, SensorInfo(SMALL))
+    k = ray_norm_factor(SMALL)
+    assert (count == 1).all() and np.isfinite(sigma).all()
+    # Fankhauser et al.: 1.5 - 0.5 + 0.3 = 1.3 mm at 1 m, scaled from z to path.
+    np.testing.assert_allclose(axial_noise_mm(1000.0), 1.3)
+    np.testing.assert_allclose(sigma, 1.3 * k, rtol=1e-12)
+    np.testing.assert_allclose(path, 1000.0 * k, rtol=1e-6)

@@ -136,6 +136,7 @@ __all__ = [
     "ToFFrame",
     "ToFProfile",
     "add_raw_noise",
+    "axial_noise_mm",
     "decode_ir",
     "decode_raw",
     "distance_sigma_mm",
@@ -1396,3 +1397,30 @@ def distance_sigma_mm(
     extra = (1,) * (sig_phi.ndim - 1)
     mm_per_rad = (profile.unambiguous_mm / (2.0 * np.pi) * profile.weights).reshape((-1, *extra))
     return np.sqrt(np.sum((mm_per_rad * sig_phi) ** 2, axis=0))
+
+
+def axial_noise_mm(depth_z_mm: ArrayLike, incidence_rad: ArrayLike = 0.0) -> NDArray[np.float64]:
+    """Measured Kinect v2 axial depth noise (Fankhauser et al. 2015).
+
+    ``sigma_z = 1.5 - 0.5 z + 0.3 z^2 + 0.1 z^1.5 theta^2 / (pi/2 - theta)^2``
+    mm with ``z`` in metres and ``theta`` the incidence angle
+    (physics.md section 2; 1.3 mm at 1 m). Used where a pixel has too few
+    valid frames for a sample standard deviation.
+
+    Parameters
+    ----------
+    depth_z_mm : array_like
+        z-depth, mm.
+    incidence_rad : array_like
+        Incidence angle on the surface, radians, below pi/2.
+
+    Returns
+    -------
+    ndarray
+        One-frame standard deviation of the z-depth, mm (NaN where the depth is not positive).
+    """
+    z = np.asarray(depth_z_mm, dtype=np.float64) / 1000.0
+    theta = np.asarray(incidence_rad, dtype=np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sigma = 1.5 - 0.5 * z + 0.3 * z**2 + 0.1 * z**1.5 * theta**2 / (np.pi / 2 - theta) ** 2
+    return np.where(z > 0, sigma, np.nan)

@@ -81,15 +81,21 @@ def depth_stack_to_path(stack: ArrayLike, sensor: Any) -> tuple[F64, F64, NDArra
     path_mm : ndarray, shape (H, W)
         Mean one-way path length, NaN where no frame is valid.
     sigma_mm : ndarray, shape (H, W)
-        Standard uncertainty of the mean, ``std / sqrt(count)``, mm (NaN with
-        fewer than 2 valid frames).
+        Standard uncertainty of the mean, ``std / sqrt(count)``, mm; where a
+        pixel has a single valid frame, the sensor's measured axial noise
+        (:func:`glassgauge.tof.axial_noise_mm`) stands in for ``std``.
     count : ndarray, shape (H, W)
         Valid frames per pixel.
     """
+    from glassgauge.camera import ray_norm_factor
     from glassgauge.capture import depth_to_path_mm
+    from glassgauge.tof import axial_noise_mm
 
     path = depth_to_path_mm(stack, sensor)
     mean, std, count = prepare_depth(path)
+    # One frame has no sample spread: the sensor's noise model, scaled from z to path, stands in.
+    norm = ray_norm_factor(sensor.intrinsics)
+    std = np.where(count == 1, axial_noise_mm(mean / norm) * norm, std)
     with np.errstate(invalid="ignore", divide="ignore"):
         sigma = std / np.sqrt(count)
     return mean, sigma, count
