@@ -384,7 +384,8 @@ def _estimate_noise(frames: dict[str, F32], spec: BoardPatternSpec, level: F32, 
         var = rss / (2 * (steps - 3))
     else:
         return (params.noise_rel_fallback * np.abs(level)).astype(np.float32)
-    return np.sqrt(_box_mean(var.astype(np.float32), params.noise_window_px)).astype(np.float32)
+    # A box filter in float32 can round a zero variance slightly below zero.
+    return np.sqrt(np.maximum(_box_mean(var.astype(np.float32), params.noise_window_px), 0.0)).astype(np.float32)
 
 
 def _check_stack(ir: ArrayLike, spec: BoardPatternSpec) -> F32:

@@ -1,0 +1,127 @@
+"""End-to-end tests of the measurement pipeline and the measure command on small simulated captures."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from glassgauge.camera import Intrinsics
+from glassgauge.capture import CaptureSet, write_capture
+from glassgauge.cli import EXIT_BAD_INPUT, EXIT_OK, EXIT_OUT_OF_TOLERANCE, main
+from glassgauge.errors import GlassgaugeError
+from glassgauge.metrics import thickness_error_stats
+from glassgauge.patterns.spec import BoardPatternSpec
+from glassgauge.pipeline import MeasureParams, measure
+from glassgauge.simulate import SensorSpec, builtin_scene, simulate_capture
+
+# A narrow 128 x 106 camera: the plate covers a large part of it, with its specular spot.
+SMALL_CAMERA = Intrinsics(width=128, height=106, fx=150.0, fy=150.0, cx=63.5, cy=52.5)
+
+
+@cache
+def small_capture(noise: bool = True) -> CaptureSet:
+    scene = replace(
+        builtin_scene("plate30"),
+        sensor=SensorSpec(intrinsics=SMALL_CAMERA, supersample=1, lens_blur_sigma_px=0.5),
+        board=BoardPatternSpec(bits_x=6, bits_y=6, phase_steps=4),
+        n_frames=5,
+    ).with_options(noise=noise)
+    return simulate_capture(scene, seed=3)
+
+
+def glass(capture: CaptureSet) -> np.ndarray:
+    assert capture.ground_truth is not None
+    return np.asarray(capture.ground_truth.masks["object"], dtype=bool)
+
+
+def test_measure_recovers_the_plate_thickness():
+    capture = small_capture()
+    m = measure(capture, MeasureParams())
+    truth = capture.ground_truth
+    assert truth is not None
+    stats = thickness_error_stats(m.thickness_mm, truth.thickness_mm, glass(capture) & m.valid)
+    assert stats["n_pixels"] > 0.5 * glass(capture).sum()
+    assert stats["rmse_mm"] < 0.5 and abs(stats["bias_mm"]) < 0.15
+    assert set(m.timings_s) >= {"depth", "holes", "light_paths", "patching", "reconstruct"}
+    assert m.patcher == "ns" and m.solver == "default"
+    # Nothing is measured off the glass.
+    assert not (m.valid & ~glass(capture)).any()
+
+
+def test_patching_fills_specular_holes_on_the_glass_noise_free():
+    capture = small_capture(noise=False)
+    unpatched = measure(capture, MeasureParams(patcher="none"))
+    patched = measure(capture, MeasureParams(patcher="ns"))
+    truth = capture.ground_truth
+    assert truth is not None
+    on_glass = glass(capture)
+    assert (unpatched.holes & on_glass).any()
+    gained = patched.valid & ~unpatched.valid & on_glass
+    assert gained.sum() > 10
+    # Patched in the smooth excess-path and offset domain, the filled pixels stay close to the truth.
+    err = np.abs(patched.thickness_mm - truth.thickness_mm)[gained]
+    assert np.median(err) < 0.05
+    np.testing.assert_array_equal(patched.depth_before_mm, unpatched.depth_before_mm)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"solver": "magic"}, "solver"),
+        ({"patcher": "paint"}, "patcher"),
+        ({"n": 1.0}, "n"),
+        ({"n_group": float("nan")}, "n_group"),
+        ({"tolerance_mm": -1.0}, "tolerance_mm"),
+        ({"position_cue": "distance"}, "front_distance_mm"),
+        ({"known_thickness_mm": 30.0}, "known_region"),
+        ({"known_thickness_mm": 30.0, "known_region": (5, 5, 2, 9)}, "known_region"),
+        ({"seed": -1}, "seed"),
+        ({"cnn_steps": 0}, "cnn_steps"),
+    ],
+)
+def test_measure_params_reject_bad_values(kwargs, match):
+    with pytest.raises(GlassgaugeError, match=match):
+        MeasureParams(**kwargs)
+
+
+def test_measure_refuses_a_non_capture():
+    with pytest.raises(GlassgaugeError, match="capture"):
+        measure("not a capture")  # type: ignore[arg-type]
+
+
+@pytest.fixture(scope="module")
+def capture_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("cli") / "capture"
+    write_capture(small_capture(), path)
+    return path
+
+
+def test_cli_measure_writes_outputs_and_exit_codes(capture_dir: Path, tmp_path: Path, capsys):
+    before = sorted(p.name for p in capture_dir.rglob("*"))
+    out = tmp_path / "out"
+    assert main(["measure", str(capture_dir), "--out", str(out), "--quiet"]) == EXIT_OK
+    summary = json.loads((out / "summary.json").read_text())
+    assert abs(summary["thickness_mean_mm"] - 30.0) < 0.3
+    assert summary["patcher"] == "ns" and summary["thickness_rmse_mm"] < 0.5
+    for name in ("thickness.tiff", "uncertainty.tiff", "front.ply", "back.ply", "report.html"):
+        assert (out / name).is_file()
+    # An existing output directory is refused, the input is never touched.
+    assert main(["measure", str(capture_dir), "--out", str(out), "--quiet"]) == EXIT_BAD_INPUT
+    assert "--overwrite" in capsys.readouterr().err
+    assert sorted(p.name for p in capture_dir.rglob("*")) == before
+    # A tolerance far below the noise fails some pixels: exit code 1.
+    tight = ["--nominal-mm", "30", "--tolerance-mm", "0.001", "--overwrite", "--quiet"]
+    assert main(["measure", str(capture_dir), "--out", str(out), *tight]) == EXIT_OUT_OF_TOLERANCE
+    wide = ["--nominal-mm", "30", "--tolerance-mm", "5", "--overwrite", "--quiet"]
+    assert main(["measure", str(capture_dir), "--out", str(out), *wide]) == EXIT_OK
+
+
+def test_cli_measure_bad_input_names_the_file(tmp_path: Path, capsys):
+    missing = tmp_path / "nothing-here"
+    assert main(["measure", str(missing), "--out", str(tmp_path / "o"), "--quiet"]) == EXIT_BAD_INPUT
+    assert "nothing-here" in capsys.readouterr().err
