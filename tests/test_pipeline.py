@@ -16,7 +16,7 @@ from glassgauge.cli import EXIT_BAD_INPUT, EXIT_OK, EXIT_OUT_OF_TOLERANCE, main
 from glassgauge.errors import GlassgaugeError
 from glassgauge.metrics import thickness_error_stats
 from glassgauge.patterns.spec import BoardPatternSpec
-from glassgauge.pipeline import MeasureParams, measure
+from glassgauge.pipeline import DEFAULT_PATCHER, MeasureParams, measure
 from glassgauge.simulate import SensorSpec, builtin_scene, simulate_capture
 
 # A narrow 128 x 106 camera: the plate covers a large part of it, with its specular spot.
@@ -48,7 +48,7 @@ def test_measure_recovers_the_plate_thickness():
     assert stats["n_pixels"] > 0.5 * glass(capture).sum()
     assert stats["rmse_mm"] < 0.5 and abs(stats["bias_mm"]) < 0.15
     assert set(m.timings_s) >= {"depth", "holes", "light_paths", "patching", "reconstruct"}
-    assert m.patcher == "ns" and m.solver == "default"
+    assert m.patcher == DEFAULT_PATCHER and m.solver == "default"
     # Nothing is measured off the glass.
     assert not (m.valid & ~glass(capture)).any()
 
@@ -56,7 +56,7 @@ def test_measure_recovers_the_plate_thickness():
 def test_patching_fills_specular_holes_on_the_glass_noise_free():
     capture = small_capture(noise=False)
     unpatched = measure(capture, MeasureParams(patcher="none"))
-    patched = measure(capture, MeasureParams(patcher="ns"))
+    patched = measure(capture, MeasureParams())
     truth = capture.ground_truth
     assert truth is not None
     on_glass = glass(capture)
@@ -107,7 +107,7 @@ def test_cli_measure_writes_outputs_and_exit_codes(capture_dir: Path, tmp_path: 
     assert main(["measure", str(capture_dir), "--out", str(out), "--quiet"]) == EXIT_OK
     summary = json.loads((out / "summary.json").read_text())
     assert abs(summary["thickness_mean_mm"] - 30.0) < 0.3
-    assert summary["patcher"] == "ns" and summary["thickness_rmse_mm"] < 0.5
+    assert summary["patcher"] == DEFAULT_PATCHER and summary["thickness_rmse_mm"] < 0.5
     for name in ("thickness.tiff", "uncertainty.tiff", "front.ply", "back.ply", "report.html"):
         assert (out / name).is_file()
     # An existing output directory is refused, the input is never touched.

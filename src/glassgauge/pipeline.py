@@ -46,7 +46,7 @@ def _finite_above(name: str, value: float | None, above: float) -> None:
 
 
 #: Patcher of the pipeline: best thickness inside former holes (BENCHMARKS.md, "Patching in the pipeline").
-DEFAULT_PATCHER = "ns"
+DEFAULT_PATCHER = "fgs"
 
 
 @dataclass(frozen=True)
