@@ -420,9 +420,11 @@ def patch_light_paths(
     def fill(values: F64) -> F64:
         out = np.array(values, dtype=np.float64)
         crop = np.where(unknown, np.nan, out[win])
+        # Depth fillers treat values <= 0 as holes: lift offsets and excess paths well above zero.
+        lift = 1000.0 - float(np.nanmin(crop))
         patched = np.asarray(
-            patch_depth(crop, unknown, method=method, guide=crop_guide, params=dip), dtype=np.float64
-        )
+            patch_depth(crop + lift, unknown, method=method, guide=crop_guide, params=dip), dtype=np.float64
+        ) - lift
         out[win] = np.where(target[win], patched, out[win])
         return out
 
