@@ -19,7 +19,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -94,7 +94,6 @@ class MeasureParams:
     front_distance_mm: float | None = None
     seed: int = 0
     cnn_steps: int | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         from glassgauge.patching import METHODS
@@ -235,7 +234,7 @@ def measure(
             if params.patcher.startswith("cnn"):
                 dip = DipParams(seed=params.seed, progress=progress)
                 if params.cnn_steps is not None:
-                    dip = _replace(dip, steps=params.cnn_steps)
+                    dip = replace(dip, steps=params.cnn_steps)
             paths, filled = patch_light_paths(paths, holes, params.patcher, dip, guide=_white_ir(capture, "object"))
         depth_after = np.asarray(path_to_zdepth(np.where(filled, paths.path_mm, path_holes), intr), dtype=np.float64)
     with timer.stage("reconstruct"):
@@ -301,12 +300,6 @@ def measure(
 
 def _finite_or_none(value: float | None) -> float | None:
     return None if value is None or not np.isfinite(value) else float(value)
-
-
-def _replace(obj: Any, **changes: Any) -> Any:
-    from dataclasses import replace
-
-    return replace(obj, **changes)
 
 
 def _white_ir(capture: CaptureSet, condition: str) -> F64 | None:
