@@ -125,3 +125,32 @@ def test_cli_measure_bad_input_names_the_file(tmp_path: Path, capsys):
     missing = tmp_path / "nothing-here"
     assert main(["measure", str(missing), "--out", str(tmp_path / "o"), "--quiet"]) == EXIT_BAD_INPUT
     assert "nothing-here" in capsys.readouterr().err
+
+
+def test_mount_is_found_from_depth_alone():
+    from glassgauge.reconstruct import depth_stack_to_path, detect_mount
+
+    capture = small_capture()
+    first = capture.positions[0]
+    obj, _, _ = depth_stack_to_path(first.object.depth_mm, capture.sensor)
+    ref, _, _ = depth_stack_to_path(first.reference.depth_mm, capture.sensor)
+    found = detect_mount(obj, ref)
+    assert capture.ground_truth is not None
+    truth = np.asarray(capture.ground_truth.masks["mount"], dtype=bool)
+    # Eroded, so nearly all found pixels are mount; no glass pixel is ever taken.
+    assert found.sum() > 0.5 * truth.sum()
+    assert (found & truth).sum() > 0.99 * found.sum()
+    assert not (found & glass(capture)).any()
+    with pytest.raises(GlassgaugeError, match="min_gap_mm"):
+        detect_mount(obj, ref, min_gap_mm=0.0)
+
+
+def test_measure_fixes_the_plate_position_with_the_detected_mount():
+    capture = small_capture()
+    m = measure(capture, MeasureParams())
+    assert m.position_determined and m.position_source == "mount"
+    truth = capture.ground_truth
+    assert truth is not None
+    ok = m.valid & glass(capture)
+    err = np.linalg.norm(m.front_mm[ok] - truth.front_mm[ok], axis=-1)
+    assert np.median(err) < 1.0

@@ -381,6 +381,53 @@ def compute_light_paths(
     )
 
 
+def detect_mount(
+    object_path_mm: ArrayLike,
+    reference_path_mm: ArrayLike,
+    *,
+    min_gap_mm: float = 30.0,
+    erode_px: int = 2,
+) -> NDArray[np.bool_]:
+    """Opaque pixels in front of the board: the object's mount or holder.
+
+    Glass only lengthens the ToF path to the board (``D_obj >= D_ref``); an
+    opaque surface in front of it shortens it, ``D_obj < D_ref - min_gap_mm``.
+    The mask is eroded by ``erode_px`` so that pixels mixing the mount with
+    what lies beside it (flying pixels) do not enter the plane fit.
+
+    Parameters
+    ----------
+    object_path_mm, reference_path_mm : array_like, shape (H, W)
+        Averaged path-length maps with and without the object at one board
+        position, mm; NaN invalid.
+    min_gap_mm : float
+        How much closer than the board a pixel must read, mm (> 0).
+    erode_px : int
+        Erosion of the mask, pixels (>= 0).
+
+    Returns
+    -------
+    ndarray of bool, shape (H, W)
+    """
+    from scipy import ndimage
+
+    obj = np.asarray(object_path_mm, dtype=np.float64)
+    ref = np.asarray(reference_path_mm, dtype=np.float64)
+    if obj.shape != ref.shape or obj.ndim != 2:
+        raise GlassgaugeError(
+            f"reference_path_mm: expected a (H, W) map like object_path_mm {obj.shape}, got {ref.shape}"
+        )
+    if not (np.isfinite(min_gap_mm) and min_gap_mm > 0):
+        raise GlassgaugeError(f"min_gap_mm: expected a positive gap in mm, got {min_gap_mm!r}")
+    if isinstance(erode_px, bool) or not isinstance(erode_px, int) or erode_px < 0:
+        raise GlassgaugeError(f"erode_px: expected a non-negative integer, got {erode_px!r}")
+    with np.errstate(invalid="ignore"):
+        mount = np.isfinite(obj) & np.isfinite(ref) & (obj < ref - min_gap_mm)
+    if erode_px and mount.any():
+        mount = ndimage.binary_erosion(mount, structure=np.ones((3, 3), bool), iterations=erode_px)
+    return np.asarray(mount, dtype=bool)
+
+
 def light_paths_from_capture(
     capture: Any,
     *,
@@ -410,8 +457,10 @@ def light_paths_from_capture(
         every position and the excess path ``D - B1.V1`` exceeds
         ``max(min_excess_mm, 5 sigma_D)`` (the bare board has none).
     mount_mask : array_like of bool, shape (H, W), optional
-        Opaque mount pixels; default ``ground_truth.masks["mount"]`` when the
-        capture metadata says it has a mount and the mask exists, else None.
+        Opaque mount pixels; by default, when ``capture.metadata["mount"]``
+        says its front face is coplanar with the object's front surface
+        (``front_face_coplanar_with_object_front``), found by
+        :func:`detect_mount` from the position-1 depth, else None.
     min_excess_mm : float
         Smallest excess path that marks a pixel as seen through the object, mm.
 
@@ -450,6 +499,7 @@ def light_paths_from_capture(
             floor2.append(float(calib.map_rms_mm) ** 2 / (2.0 * calib.n_points))
         if k == 0:
             d1, s1, _ = depth_stack_to_path(pos.object.depth_mm, sensor)
+            measured1, reference1 = d1, ref_path
     if d1 is None or s1 is None:  # pragma: no cover - positions is non-empty
         raise GlassgaugeError("capture.positions: position 1 has no object depth")
     if object_path_mm is not None:
@@ -461,8 +511,9 @@ def light_paths_from_capture(
         excess = d1 - np.einsum("...i,...i->...", boards[0], rays)
         sig = np.where(np.isfinite(s1), s1, np.inf)
         object_mask = np.logical_and.reduce(decoded) & (excess > np.maximum(min_excess_mm, 5.0 * sig))
-    if mount_mask is None and capture.metadata.get("mount") and capture.ground_truth is not None:
-        mount_mask = capture.ground_truth.masks.get("mount")
+    mount_info = capture.metadata.get("mount")
+    if mount_mask is None and isinstance(mount_info, dict) and mount_info.get("front_face_coplanar_with_object_front"):
+        mount_mask = detect_mount(measured1, reference1)
     return compute_light_paths(
         rays,
         np.stack(boards),
