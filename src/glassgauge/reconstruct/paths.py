@@ -458,8 +458,8 @@ def light_paths_from_capture(
         ``max(min_excess_mm, 5 sigma_D)`` (the bare board has none).
     mount_mask : array_like of bool, shape (H, W), optional
         Opaque mount pixels; by default, when ``capture.metadata["mount"]``
-        says its front face is coplanar with the object's front surface
-        (``front_face_coplanar_with_object_front``), found by
+        declares a mount (``kind`` other than ``"none"``: its front face lies
+        in the plane through the object's front vertex), found by
         :func:`detect_mount` from the position-1 depth, else None.
     min_excess_mm : float
         Smallest excess path that marks a pixel as seen through the object, mm.
@@ -512,7 +512,7 @@ def light_paths_from_capture(
         sig = np.where(np.isfinite(s1), s1, np.inf)
         object_mask = np.logical_and.reduce(decoded) & (excess > np.maximum(min_excess_mm, 5.0 * sig))
     mount_info = capture.metadata.get("mount")
-    if mount_mask is None and isinstance(mount_info, dict) and mount_info.get("front_face_coplanar_with_object_front"):
+    if mount_mask is None and isinstance(mount_info, dict) and mount_info.get("kind", "none") != "none":
         mount_mask = detect_mount(measured1, reference1)
     return compute_light_paths(
         rays,
