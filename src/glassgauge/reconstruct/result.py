@@ -166,7 +166,8 @@ class Reconstruction:
         Standard uncertainty of ``thickness_mm`` from depth and board-point
         noise, mm.
     valid : ndarray of bool, shape (H, W)
-        Where ``thickness_mm`` is a measurement.
+        Where ``thickness_mm`` is a measurement; every map is NaN elsewhere
+        (set on construction, so solvers may pass unmasked maps).
     n, n_group : float
         Phase and group index used (estimated when ``n_std > 0``).
     n_std : float
@@ -207,3 +208,11 @@ class Reconstruction:
     solver: str
     iterations: int
     extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        valid = np.asarray(self.valid, dtype=bool)
+        object.__setattr__(self, "valid", valid)
+        for name in ("front_mm", "back_mm", "front_normal", "back_normal"):
+            object.__setattr__(self, name, np.where(valid[..., None], getattr(self, name), np.nan))
+        for name in ("thickness_mm", "uncertainty_mm"):
+            object.__setattr__(self, name, np.where(valid, getattr(self, name), np.nan))

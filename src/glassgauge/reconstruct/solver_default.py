@@ -753,7 +753,6 @@ def solve_default(lp: LightPaths, n: float, n_group: float, params: SolverParams
         source, determined = "data", True
     else:
         source, determined, position_std = "undetermined", False, float("nan")
-    nan3 = np.full(3, np.nan)
     msg = [
         f"default solver: {'measured' if measured else 'parallel'} exit direction, "
         f"{iterations} iteration(s), position {source}"
@@ -762,12 +761,12 @@ def solve_default(lp: LightPaths, n: float, n_group: float, params: SolverParams
         msg.append(f"front range did not settle to tol={params.tol:g} within {params.iterations} iterations")
     timings["total_s"] = time.perf_counter() - t_start
     return Reconstruction(
-        front_mm=np.where(valid[..., None], a1, nan3),
-        back_mm=np.where(valid[..., None], a2, nan3),
-        front_normal=np.where(valid[..., None], front_normal, nan3),
-        back_normal=np.where(valid[..., None], back_normal, nan3),
-        thickness_mm=np.where(valid, thickness, np.nan),
-        uncertainty_mm=np.where(valid, sigma, np.nan),
+        front_mm=a1,
+        back_mm=a2,
+        front_normal=front_normal,
+        back_normal=back_normal,
+        thickness_mm=thickness,
+        uncertainty_mm=sigma,
         valid=valid,
         n=float(n),
         n_group=float(n_group),

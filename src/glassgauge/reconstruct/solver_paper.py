@@ -191,7 +191,6 @@ def solve_paper(lp: LightPaths, n: float, n_group: float, params: SolverParams) 
         var_path_mm2=lp.sigma_path_mm**2, var_board_mm2=lp.sigma_board_mm[0] ** 2,
         board_normal=normal, floor_mm=lp.sigma_board_floor_mm,
     )
-    nan3 = np.full(3, np.nan)
     msg = f"paper solver: L-BFGS {n_iter} iteration(s), energy {energy0:.3g} -> {energy:.3g}"
     if not converged:
         msg += (
@@ -199,12 +198,12 @@ def solve_paper(lp: LightPaths, n: float, n_group: float, params: SolverParams) 
             f"tolerance: max |dJ/dt| = {grad_max:.2g} > {_GRAD_TOL:g}"
         )
     return Reconstruction(
-        front_mm=np.where(valid[..., None], a1_np, nan3),
-        back_mm=np.where(valid[..., None], a2_np, nan3),
-        front_normal=np.where(valid[..., None], fn, nan3),
-        back_normal=np.where(valid[..., None], bn, nan3),
-        thickness_mm=np.where(valid, thickness, np.nan),
-        uncertainty_mm=np.where(valid, sigma, np.nan),
+        front_mm=a1_np,
+        back_mm=a2_np,
+        front_normal=fn,
+        back_normal=bn,
+        thickness_mm=thickness,
+        uncertainty_mm=sigma,
         valid=valid,
         n=float(n),
         n_group=float(n_group),
