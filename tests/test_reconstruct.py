@@ -6,8 +6,11 @@ law in vector form with the phase index, ToF length with the group index.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from glassgauge.camera import Intrinsics, pixel_rays
 from glassgauge.errors import GlassgaugeError
@@ -145,7 +148,8 @@ def light_paths(scene, *, boards=BOARDS, intr=SMALL, rng=None, sigma_d=0.0, sigm
 
 
 MAT = Material(N_PHASE, N_GROUP)
-EXACT = SolverParams(window=1, iterations=30)
+# Exact traces have no mixed returns beside the mount: no margin around it.
+EXACT = SolverParams(window=1, iterations=30, edge_margin_px=0)
 
 
 # ----------------------------------------------------------------------------- eq. 7 and its dual
@@ -285,6 +289,103 @@ def test_window_on_linear_quantities_removes_norm_bias_and_uncertainty_covers():
     assert 0.8 < inside[smooth.valid].mean() <= 1.0
 
 
+def _pooled_coverage(make, params=None, seeds=4):
+    """Coverage of the 95 % interval over several noise draws (one draw's pixels are correlated)."""
+    inside, zs = [], []
+    for seed in range(seeds):
+        lp, truth = make(np.random.default_rng(100 + seed))
+        rec = reconstruct(lp, MAT, SolverParams() if params is None else params)
+        z = ((rec.thickness_mm - truth) / rec.uncertainty_mm)[rec.valid]
+        inside.append(np.abs(z) <= 1.96)
+        zs.append(z)
+    return float(np.concatenate(inside).mean()), float(np.concatenate(zs).std()), rec
+
+
+def test_measured_model_uncertainty_covers_on_a_noisy_wedge():
+    # The wedge takes the measured-exit model: its thickness uncertainty is the
+    # linearisation of that model (not the plate closed form) with the
+    # debiased window's effective count. The old closed-form sigma covered 0.57 here.
+    cov, zstd, rec = _pooled_coverage(
+        lambda rng: light_paths(wedge_scene(), rng=rng, sigma_d=0.1, sigma_b=0.05, mount_px=4), seeds=3
+    )
+    assert rec.extra["exit_mode"] == "measured"
+    assert 0.92 < cov < 0.985
+    assert 0.85 < zstd < 1.15
+
+
+def _contaminated_plate(rng, ring_bias_mm=0.0, outlier_fraction=0.0):
+    """A noisy plate whose depth has the simulator's contamination: a mixed ring next to
+    the mount (the lens blur mixes the mount's shorter return in) and sparse short
+    returns of 4-5.5 sigma, below the 6 sigma outlier test (a specular halo)."""
+    sigma_d = 0.3
+    lp, truth = light_paths(plate_scene(), rng=rng, sigma_d=sigma_d, sigma_b=0.05, mount_px=4)
+    d = lp.path_mm.copy()
+    assert lp.mount is not None
+    ring = ndimage.binary_dilation(lp.mount, iterations=2) & ~lp.mount
+    d[ring] -= ring_bias_mm
+    hit = (rng.random(d.shape) < outlier_fraction) & lp.valid
+    d[hit] -= rng.uniform(4 * sigma_d, 5.5 * sigma_d, d.shape)[hit]
+    bad = compute_light_paths(
+        lp.rays, lp.board_mm, d, sigma_path_mm=sigma_d, sigma_board_mm=0.05, valid=lp.valid, mount=lp.mount
+    )
+    return bad, truth
+
+
+def test_mixed_ring_next_to_the_mount_is_not_measured():
+    # Without the edge margin the ring biases every window that reaches it (coverage 0.76 before).
+    cov, _, rec = _pooled_coverage(lambda rng: _contaminated_plate(rng, ring_bias_mm=0.3))
+    assert 0.93 < cov < 0.975
+    lp, _ = _contaminated_plate(np.random.default_rng(0), ring_bias_mm=0.3)
+    assert lp.mount is not None
+    ring = ndimage.binary_dilation(lp.mount, iterations=2) & ~lp.mount
+    assert not rec.valid[ring].any()
+    cov_off, _, _ = _pooled_coverage(
+        lambda rng: _contaminated_plate(rng, ring_bias_mm=0.3), SolverParams(edge_margin_px=0)
+    )
+    assert cov_off < cov - 0.05
+
+
+def test_sparse_contaminated_returns_are_clipped():
+    # 4 % of the pixels read 4-5.5 sigma short: the 3 sigma clip against the local plane
+    # removes them (coverage 0.66 without it, in the code before).
+    cov, _, _ = _pooled_coverage(lambda rng: _contaminated_plate(rng, outlier_fraction=0.04))
+    assert 0.93 < cov < 0.975
+    cov_off, _, _ = _pooled_coverage(
+        lambda rng: _contaminated_plate(rng, outlier_fraction=0.04), SolverParams(clip_sigma=0.0)
+    )
+    assert cov_off < cov - 0.05
+
+
+def test_window_debiasing_makes_the_measured_model_exact_on_noise_free_data():
+    # The window mean is biased where the mask cuts the window (first order) and by the
+    # data's curvature (second order); the measured model needs D, B1, V2 consistent.
+    lp, truth = light_paths(wedge_scene(), mount_px=4)
+    params = SolverParams(window=9, iterations=30, edge_margin_px=0)
+    rec = reconstruct(lp, MAT, params)
+    assert rec.extra["exit_mode"] == "measured"
+    # Exact for data quadratic over the 27 px wide window; the coarse test camera (5 mm
+    # pixels) leaves higher orders of 0.01-0.02 mm. The plain window mean is 7 mm off.
+    assert np.nanmax(np.abs(rec.thickness_mm - truth)) < 0.03
+    plain = reconstruct(lp, MAT, replace(params, debias_window=False))
+    assert np.nanmax(np.abs(plain.thickness_mm - truth)) > 0.5
+
+
+def test_lm_derivatives_are_the_finite_differences():
+    from glassgauge.reconstruct.solver_default import _Geometry, _PixelModel
+
+    lp, _ = light_paths(wedge_scene())
+    geo = _Geometry(lp.rays, lp.board1_mm, lp.exit_dir, lp.path_mm, None, lp.valid)  # type: ignore[arg-type]
+    model = _PixelModel(geo, lp.valid, N_PHASE, N_GROUP)
+    s = np.linalg.norm(wedge_scene()[0].hit(np.zeros(3), lp.rays), axis=-1)[lp.valid]
+    _, _, sn1, sn2, ok, u, length = model.evaluate(s)
+    analytic = model.derivatives(u, length, sn1, sn2)
+    h = 1e-4
+    plus, minus = model.evaluate(s + h), model.evaluate(s - h)
+    for k in range(4):
+        numeric = (plus[k] - minus[k]) / (2 * h)
+        np.testing.assert_allclose(analytic[k][ok], numeric[ok], atol=1e-6)
+
+
 # ----------------------------------------------------------------------------- paper solver
 TINY = Intrinsics(width=32, height=24, fx=48.0, fy=48.0, cx=15.5, cy=11.5)
 
@@ -399,6 +500,10 @@ def test_solver_params_validation():
         SolverParams(window=4)
     with pytest.raises(GlassgaugeError, match="distance_mm"):
         SolverParams(position_cue="distance")
+    with pytest.raises(GlassgaugeError, match="edge_margin_px"):
+        SolverParams(edge_margin_px=-1)
+    with pytest.raises(GlassgaugeError, match="clip_sigma"):
+        SolverParams(clip_sigma=-3.0)
 
 
 def test_light_paths_type_is_checked():

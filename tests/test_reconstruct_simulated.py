@@ -28,7 +28,7 @@ def test_noise_free_simulation_recovers_truth(name, front_tol_mm):
     rays = pixel_rays(cap.sensor.intrinsics)
     obj = gt.masks["object"] & gt.masks["transmitted"] & np.isfinite(gt.thickness_mm)
     lp = compute_light_paths(rays, gt.board_points_mm, gt.path_mm[0], valid=obj, mount=gt.masks["mount"])
-    rec = reconstruct(lp, cap.material, SolverParams(window=1, hole_margin_px=0, iterations=30))
+    rec = reconstruct(lp, cap.material, SolverParams(window=1, hole_margin_px=0, edge_margin_px=0, iterations=30))
     assert rec.converged, rec.message
     assert rec.position_source == "mount"
     assert rec.valid[obj].all()

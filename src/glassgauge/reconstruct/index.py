@@ -103,7 +103,7 @@ def estimate_index(
     params = SolverParams(window=window) if params is None else params
     # Outliers are relative: a nominal index is enough to find them.
     nominal = plate_closed_form_from_offsets(v1, o, e, 1.5, 1.5 + dispersion).thickness_mm
-    m = clean_mask(m, nominal, e, lp.path_mm, params)
+    m = clean_mask(m, nominal, e, lp.path_mm, params, measured=lp.valid)
     if m.sum() < 10:
         raise GlassgaugeError(f"known_region: fewer than 10 clean pixels left, got {int(m.sum())}")
     stack = np.concatenate([o, e[..., None]], axis=-1)

@@ -90,6 +90,25 @@ class SolverParams:
     hole_margin_px : int
         Pixels this close to a depth hole (NaN ``D``) are not measured: their
         phase mixes with the hole's saturated specular return. 0 disables.
+    edge_margin_px : int
+        Pixels this close to a pixel that reads another surface (finite depth
+        outside ``LightPaths.valid``: mount, board beside the object) or to a
+        boundary between edge-separated regions (a step's wall) are not
+        measured: the lens blur mixes the other return into them. 0 disables.
+    clip_sigma : float
+        Pixels whose excess path ``E`` lies more than ``clip_sigma`` standard
+        deviations (their own depth and board noise) from the plane fitted to
+        the window around them are dropped before averaging (contaminated
+        returns that the 5 x 5 outlier test misses); 0 disables. Only when
+        ``window > 1``.
+    scatter_inflation : bool
+        Scale the depth term of the uncertainty by the reduced chi-square of
+        ``E`` about its local plane when it exceeds 1 (Birge ratio: errors the
+        stated depth noise does not describe). Only when ``window > 1``.
+    debias_window : bool
+        In the measured-exit model, remove the bias of the window mean from
+        the data's gradient (windows cut by the mask) and curvature, with
+        derivatives from a quadratic fit over a window 3 times as wide.
     """
 
     solver: str = "default"
@@ -111,6 +130,10 @@ class SolverParams:
     outlier_size_px: int = 9
     mount_touch_mm: float = 0.3
     hole_margin_px: int = 3
+    edge_margin_px: int = 2
+    clip_sigma: float = 3.0
+    scatter_inflation: bool = True
+    debias_window: bool = True
 
     def __post_init__(self) -> None:
         choices = (("solver", _SOLVERS), ("position_cue", _CUES), ("exit_direction", _EXIT))
@@ -124,9 +147,10 @@ class SolverParams:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise GlassgaugeError(f"SolverParams.{name}: expected a positive integer, got {value!r}")
-        hm = self.hole_margin_px
-        if isinstance(hm, bool) or not isinstance(hm, int) or hm < 0:
-            raise GlassgaugeError(f"SolverParams.hole_margin_px: expected an integer >= 0, got {hm!r}")
+        for name in ("hole_margin_px", "edge_margin_px"):
+            hm = getattr(self, name)
+            if isinstance(hm, bool) or not isinstance(hm, int) or hm < 0:
+                raise GlassgaugeError(f"SolverParams.{name}: expected an integer >= 0, got {hm!r}")
         if self.window % 2 == 0:
             raise GlassgaugeError(f"SolverParams.window: expected an odd width, got {self.window}")
         positive = (
@@ -136,7 +160,7 @@ class SolverParams:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
                 raise GlassgaugeError(f"SolverParams.{name}: expected a positive number, got {value!r}")
-        for name in ("paper_lambda", "index_dispersion"):
+        for name in ("paper_lambda", "index_dispersion", "clip_sigma"):
             value = getattr(self, name)
             if not isinstance(value, int | float) or not np.isfinite(value) or value < 0:
                 raise GlassgaugeError(f"SolverParams.{name}: expected a number >= 0, got {value!r}")

@@ -15,7 +15,17 @@
    measured exit line for the given ``s`` (dual of eq. 7); the new ``u``
    updates ``N1`` and steps 3-5 repeat, coarse to fine, until ``s`` settles.
 6. Thickness along the front normal; uncertainty by linearising the closed
-   form in ``D`` and ``B1`` and dividing the variances by the window's count.
+   form (parallel exit) or the measured model at the solved front range
+   (measured exit) in ``D``, ``B1`` (and ``B2``), with the variances divided
+   by the window's (effective) count and the depth term scaled by the
+   window's reduced chi-square of ``E`` when above 1.
+
+Before averaging, pixels beside holes, beside other surfaces (mount, board)
+and beside step walls are dropped (mixed returns), and so are pixels whose
+excess path lies more than ``clip_sigma`` sigma from its local plane fit. In
+the measured model the window mean is debiased for the data's gradient and
+curvature (``filters.debiased_box_mean``), so that ``D``, ``B1`` and ``V2``
+stay consistent with the pixel's ray. docs/solver.md has the measured reasons.
 """
 
 from __future__ import annotations
@@ -32,7 +42,13 @@ from scipy import ndimage
 from glassgauge.errors import GlassgaugeError
 from glassgauge.patterns.board import fit_plane_robust
 from glassgauge.reconstruct.closed_form import PlateSolution, plate_closed_form_from_offsets
-from glassgauge.reconstruct.filters import edge_regions, masked_box_mean
+from glassgauge.reconstruct.filters import (
+    debiased_box_mean,
+    edge_regions,
+    local_plane_fit,
+    masked_box_mean,
+    window_chi2,
+)
 from glassgauge.reconstruct.paths import LightPaths, solve_exit_distance
 from glassgauge.reconstruct.result import Reconstruction, SolverParams
 from glassgauge.reconstruct.surfaces import (
@@ -193,6 +209,73 @@ class _Geometry:
         return a1, a2, u, ok
 
 
+def _measured_sigma(
+    s: F64,
+    rays: F64,
+    board1_mm: F64,
+    exit_dir: F64,
+    path_mm: F64,
+    n: float,
+    n_group: float,
+    separation_mm: F64,
+    board_normal: F64,
+    *,
+    var_path_mm2: F64,
+    var_b1_mm2: F64,
+    var_b2_mm2: F64,
+    floor_mm: float = 0.0,
+) -> F64:
+    """Standard uncertainty of the measured-exit thickness by linearisation.
+
+    At the solved front range ``s`` the thickness is a function of the pixel's
+    (window-averaged) data: with ``V2 = unit(B2 - B1)`` (``B2 = B1 +
+    separation V2``), ``t`` from the dual of eq. 7, ``A2 = B1 - t V2``,
+    ``u = unit(A2 - A1)``, ``N1 = unit(V1 - n u)``, ``N2 = unit(n u - V2)``::
+
+        T = (A2 - A1) . N2 / (N1 . N2)
+
+    Its derivatives in ``D`` and in the two in-plane directions ``e_1, e_2`` of
+    ``B1`` and of ``B2`` (central differences, 1e-3 mm) give::
+
+        var_T = J_D^2 var_D + sum_k [ J_B1,k^2 (var_B1 + floor^2) + J_B2,k^2 (var_B2 + floor^2) ]
+
+    The noise of ``s`` itself is left out: the normal consistency fixes it
+    over many pixels, and ``dT/ds`` is small (measured on ``wedge``: its
+    share of the thickness error is below 0.001 mm).
+
+    Returns
+    -------
+    ndarray, shape (H, W)
+        Standard uncertainty of ``T``, mm; NaN where the path is infeasible.
+    """
+    board2 = board1_mm + separation_mm[..., None] * exit_dir
+    a1 = s[..., None] * rays
+
+    def thick(d: F64, p1: F64, p2: F64) -> F64:
+        v2x = _unit(p2 - p1)
+        t, _ = solve_exit_distance(s, rays, p1, v2x, d, n_group)
+        a2 = p1 - t[..., None] * v2x
+        u = _unit(a2 - a1)
+        n1 = _unit(rays - n * u)
+        n2 = _unit(n * u - v2x)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return _dot(a2 - a1, n2) / _dot(n1, n2)
+
+    h = 1e-3
+    j_d = (thick(path_mm + h, board1_mm, board2) - thick(path_mm - h, board1_mm, board2)) / (2 * h)
+    var = j_d**2 * var_path_mm2
+    ref = np.array([1.0, 0.0, 0.0]) if abs(board_normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(board_normal, ref)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(board_normal, e1)
+    for basis in (e1, e2):
+        step = h * basis
+        j1 = (thick(path_mm, board1_mm + step, board2) - thick(path_mm, board1_mm - step, board2)) / (2 * h)
+        j2 = (thick(path_mm, board1_mm, board2 + step) - thick(path_mm, board1_mm, board2 - step)) / (2 * h)
+        var = var + j1**2 * (var_b1_mm2 + floor_mm**2) + j2**2 * (var_b2_mm2 + floor_mm**2)
+    return np.sqrt(var)
+
+
 def _pair_slices() -> tuple[tuple[tuple[slice, slice], tuple[slice, slice]], ...]:
     return (
         ((slice(None), slice(None, -1)), (slice(None), slice(1, None))),
@@ -200,44 +283,89 @@ def _pair_slices() -> tuple[tuple[tuple[slice, slice], tuple[slice, slice]], ...
     )
 
 
-def _per_pixel(geo: _Geometry, s: F64, n: float, n_group: float) -> tuple[F64, F64, F64, F64, Mask]:
-    """Front/back points and Snell normals (measured exit) for front ranges ``s``."""
-    a1, a2, u, ok = geo.back(s, True, n_group)
-    sn1 = _unit(geo.rays - n * u)
-    sn2 = _unit(n * u - geo.exit_dir)
-    return a1, a2, sn1, sn2, ok
-
-
-def _pair_residuals(
-    pts: F64, nrm: F64, dpts: F64, dnrm: F64, ok: Mask, index: NDArray[np.int64]
-) -> tuple[F64, F64, F64, NDArray[np.int64], NDArray[np.int64]]:
-    """Residuals ``(P_j - P_i) . unit(N_i + N_j)`` of neighbour pairs and their two derivatives."""
-    res, d_i, d_j, ii, jj = [], [], [], [], []
+def _pairs(index: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Unknown indices ``(i, j)`` of the horizontal and vertical 4-neighbour pairs of ``index >= 0``."""
+    pi_list, pj_list = [], []
     for sl_i, sl_j in _pair_slices():
-        both = ok[sl_i] & ok[sl_j]
-        pi, pj = pts[sl_i][both], pts[sl_j][both]
-        ni, nj = nrm[sl_i][both], nrm[sl_j][both]
-        ssum = ni + nj
-        norm = np.linalg.norm(ssum, axis=-1, keepdims=True)
-        nn = ssum / norm
-        chord = pj - pi
-        r = _dot(chord, nn)
+        ii, jj = index[sl_i], index[sl_j]
+        keep = (ii >= 0) & (jj >= 0)
+        pi_list.append(ii[keep])
+        pj_list.append(jj[keep])
+    return np.concatenate(pi_list), np.concatenate(pj_list)
 
-        # Derivative of unit(N_i + N_j) when one of the two changes by dn.
-        dn_i, dn_j = dnrm[sl_i][both], dnrm[sl_j][both]
-        dnn_i = (dn_i - _dot(dn_i, nn)[..., None] * nn) / norm
-        dnn_j = (dn_j - _dot(dn_j, nn)[..., None] * nn) / norm
-        ri = -_dot(dpts[sl_i][both], nn) + _dot(chord, dnn_i)
-        rj = _dot(dpts[sl_j][both], nn) + _dot(chord, dnn_j)
-        res.append(r)
-        d_i.append(ri)
-        d_j.append(rj)
-        ii.append(index[sl_i][both])
-        jj.append(index[sl_j][both])
-    return (
-        np.concatenate(res), np.concatenate(d_i), np.concatenate(d_j),
-        np.concatenate(ii), np.concatenate(jj),
-    )
+
+class _PixelModel:
+    """Per-pixel light paths of the measured-exit model on the unknown pixels only."""
+
+    def __init__(self, geo: _Geometry, mask: Mask, n: float, n_group: float) -> None:
+        flat = np.flatnonzero(mask)
+        self.rays = geo.rays.reshape(-1, 3)[flat]
+        self.board1 = geo.board1.reshape(-1, 3)[flat]
+        self.exit_dir = geo.exit_dir.reshape(-1, 3)[flat]
+        self.path = geo.path.reshape(-1)[flat]
+        self.n, self.n_group = n, n_group
+
+    def evaluate(self, s: F64) -> tuple[F64, F64, F64, F64, Mask, F64, F64]:
+        """``A1, A2, SN1, SN2``, feasibility, and the helpers ``u`` and ``L = |A2 - A1|``."""
+        v1, v2 = self.rays, self.exit_dir
+        t, ok = solve_exit_distance(s, v1, self.board1, v2, self.path, self.n_group)
+        a1 = s[:, None] * v1
+        a2 = self.board1 - t[:, None] * v2
+        g = a2 - a1
+        length = np.sqrt(_dot(g, g))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            u = g / length[:, None]
+        sn1 = _unit(v1 - self.n * u)
+        sn2 = _unit(self.n * u - v2)
+        return a1, a2, sn1, sn2, ok & (t > 0), u, length
+
+    def derivatives(self, u: F64, length: F64, sn1: F64, sn2: F64) -> tuple[F64, F64, F64, F64]:
+        """Analytic ``d/ds`` of ``A1, A2, SN1, SN2`` (implicit derivative of the dual of eq. 7).
+
+        With ``F(s, t) = n_g |A2 - A1| - (D - s - t) = 0``::
+
+            dt/ds = -(1 - n_g u.V1) / (1 - n_g u.V2),   dA1/ds = V1,   dA2/ds = -dt/ds V2
+            du/ds = P_u (dA2/ds - dA1/ds) / L,   dSN/ds = P_SN dw/ds / |w|
+
+        for ``w = V1 - n u`` (``SN1``) and ``w = n u - V2`` (``SN2``), ``P_x = I - x x^T``.
+        """
+        v1, v2, n, n_g = self.rays, self.exit_dir, self.n, self.n_group
+        with np.errstate(invalid="ignore", divide="ignore"):
+            dt = -(1.0 - n_g * _dot(u, v1)) / (1.0 - n_g * _dot(u, v2))
+            da1 = v1
+            da2 = -dt[:, None] * v2
+            dg = da2 - da1
+            du = (dg - _dot(u, dg)[:, None] * u) / length[:, None]
+            w1 = np.linalg.norm(v1 - n * u, axis=-1)
+            w2 = np.linalg.norm(n * u - v2, axis=-1)
+            dw1 = -n * du
+            dsn1 = (dw1 - _dot(sn1, dw1)[:, None] * sn1) / w1[:, None]
+            dw2 = n * du
+            dsn2 = (dw2 - _dot(sn2, dw2)[:, None] * sn2) / w2[:, None]
+        return da1, da2, dsn1, dsn2
+
+
+def _chord_terms(
+    pts: F64, nrm: F64, pi: NDArray[np.int64], pj: NDArray[np.int64], both: Mask,
+    dpts: F64 | None = None, dnrm: F64 | None = None,
+) -> tuple[F64, F64 | None, F64 | None]:
+    """Residuals ``(P_j - P_i) . unit(N_i + N_j)`` of the pairs and their derivatives in ``s_i``, ``s_j``."""
+    ni, nj = nrm[pi], nrm[pj]
+    ssum = ni + nj
+    norm = np.sqrt(_dot(ssum, ssum))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        nn = ssum / norm[:, None]
+    chord = pts[pj] - pts[pi]
+    r = np.where(both, _dot(chord, nn), 0.0)
+    if dpts is None or dnrm is None:
+        return r, None, None
+    dn_i, dn_j = dnrm[pi], dnrm[pj]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        dnn_i = (dn_i - _dot(dn_i, nn)[:, None] * nn) / norm[:, None]
+        dnn_j = (dn_j - _dot(dn_j, nn)[:, None] * nn) / norm[:, None]
+    d_i = np.where(both, -_dot(dpts[pi], nn) + _dot(chord, dnn_i), 0.0)
+    d_j = np.where(both, _dot(dpts[pj], nn) + _dot(chord, dnn_j), 0.0)
+    return r, d_i, d_j
 
 
 def _gauss_newton(
@@ -260,8 +388,11 @@ def _gauss_newton(
         r2_ij = (A2_j - A2_i) . unit(SN2_i + SN2_j)
 
     plus ``cue_weight (s_i - s_cue_i)`` on the cue pixels. The per-pixel
-    derivatives of ``A1, A2, SN1, SN2`` in ``s`` are central differences; the
-    pair Jacobian is sparse with two entries per row.
+    derivatives of ``A1, A2, SN1, SN2`` in ``s`` are analytic
+    (:meth:`_PixelModel.derivatives`); every pair row of the Jacobian has two
+    entries, so the normal matrix ``J^T J`` is assembled directly on the fixed
+    pattern of neighbour pairs. A pair with an infeasible end contributes
+    nothing; every infeasible pixel adds 1e6 to the cost.
 
     Returns
     -------
@@ -278,70 +409,83 @@ def _gauss_newton(
     n_unknown = int(mask.sum())
     index = -np.ones(mask.shape, np.int64)
     index[mask] = np.arange(n_unknown)
-    h = 1e-4
+    pi, pj = _pairs(index)
+    n_pairs = len(pi)
+    model = _PixelModel(geo, mask, n, n_group)
+    cue_idx = np.zeros(0, np.int64)
+    cue_val = np.zeros(0)
+    if cue_target is not None and cue_mask is not None:
+        sel = cue_mask & mask & np.isfinite(cue_target)
+        cue_idx = index[sel]
+        cue_val = cue_target[sel]
+    # Fixed sparsity pattern of J^T J: the diagonal and both triangles of every pair.
+    diag_idx = np.arange(n_unknown)
+    pat_rows = np.concatenate([diag_idx, pi, pj])
+    pat_cols = np.concatenate([diag_idx, pj, pi])
+    n_rows = 2 * n_pairs + len(cue_idx)
 
-    def linearise(s: F64, with_jac: bool) -> tuple[sp.csr_matrix | None, F64, Mask]:
-        a1, a2, sn1, sn2, ok = _per_pixel(geo, s, n, n_group)
+    def residuals(sv: F64, with_jac: bool) -> tuple[F64, Mask, tuple[F64, ...] | None]:
+        a1, a2, sn1, sn2, ok, u, length = model.evaluate(sv)
+        both = ok[pi] & ok[pj]
         if with_jac:
-            a1p, a2p, sn1p, sn2p, okp = _per_pixel(geo, s + h, n, n_group)
-            a1m, a2m, sn1m, sn2m, okm = _per_pixel(geo, s - h, n, n_group)
-            ok = ok & okp & okm
-            derivs = [
-                ((a1p - a1m) / (2 * h), (sn1p - sn1m) / (2 * h)),
-                ((a2p - a2m) / (2 * h), (sn2p - sn2m) / (2 * h)),
-            ]
+            da1, da2, dsn1, dsn2 = model.derivatives(u, length, sn1, sn2)
+            r1, d1i, d1j = _chord_terms(a1, sn1, pi, pj, both, da1, dsn1)
+            r2, d2i, d2j = _chord_terms(a2, sn2, pi, pj, both, da2, dsn2)
+            assert d1i is not None and d1j is not None and d2i is not None and d2j is not None
+            derivs: tuple[F64, ...] | None = (d1i, d1j, d2i, d2j)
         else:
-            zero = np.zeros_like(a1)
-            derivs = [(zero, zero), (zero, zero)]
-        ok = ok & mask
-        rows, vals, cols, rhs = [], [], [], []
-        offset = 0
-        for (pts, nrm), (d_pts, d_nrm) in zip(((a1, sn1), (a2, sn2)), derivs, strict=True):
-            r, di, dj, ii, jj = _pair_residuals(pts, nrm, d_pts, d_nrm, ok, index)
-            k = np.arange(len(r)) + offset
-            rows += [k, k]
-            cols += [ii, jj]
-            vals += [di, dj]
-            rhs.append(r)
-            offset += len(r)
-        if cue_target is not None and cue_mask is not None:
-            sel = cue_mask & mask & np.isfinite(cue_target)
-            k = np.arange(int(sel.sum())) + offset
-            rows.append(k)
-            cols.append(index[sel])
-            vals.append(np.full(len(k), cue_weight))
-            rhs.append(cue_weight * (s[sel] - cue_target[sel]))
-            offset += len(k)
-        r_all = np.concatenate(rhs)
-        jac = None
-        if with_jac:
-            jac = sp.csr_matrix(
-                (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                shape=(offset, n_unknown),
-            )
-        return jac, r_all, ok
+            r1, _, _ = _chord_terms(a1, sn1, pi, pj, both)
+            r2, _, _ = _chord_terms(a2, sn2, pi, pj, both)
+            derivs = None
+        rc = cue_weight * (sv[cue_idx] - cue_val)
+        return np.concatenate([r1, r2, rc]), ok, derivs
+
+    def normal_equations(r: F64, derivs: tuple[F64, ...]) -> tuple[sp.csc_matrix, F64]:
+        d1i, d1j, d2i, d2j = derivs
+        r1, r2, rc = r[:n_pairs], r[n_pairs : 2 * n_pairs], r[2 * n_pairs :]
+        diag = (
+            np.bincount(pi, d1i * d1i + d2i * d2i, n_unknown)
+            + np.bincount(pj, d1j * d1j + d2j * d2j, n_unknown)
+            + np.bincount(cue_idx, np.full(len(cue_idx), cue_weight**2), n_unknown)
+        )
+        off = d1i * d1j + d2i * d2j
+        grad = (
+            np.bincount(pi, d1i * r1 + d2i * r2, n_unknown)
+            + np.bincount(pj, d1j * r1 + d2j * r2, n_unknown)
+            + np.bincount(cue_idx, cue_weight * rc, n_unknown)
+        )
+        jtj = sp.csc_matrix(
+            (np.concatenate([diag, off, off]), (pat_rows, pat_cols)), shape=(n_unknown, n_unknown)
+        )
+        return jtj, np.asarray(grad, dtype=np.float64)
 
     def cost(r: F64, ok: Mask) -> float:
         # Pixels that lost their physical path count as a large residual.
-        return float(r @ r) + 1e6 * float((mask & ~ok).sum())
+        return float(r @ r) + 1e6 * float((~ok).sum())
 
-    s = np.where(mask, s0, np.nan)
-    jac, r_all, ok = linearise(s, True)
+    s_vec = s0[mask].astype(np.float64)
+    if n_unknown == 0:
+        return np.where(mask, s0, np.nan), 0, False, float("inf"), 0.0
+    r_all, ok, derivs = residuals(s_vec, True)
     c_now = cost(r_all, ok)
     mu = 1e-4
     converged = False
     it = 0
-    while it < iterations and jac is not None:
+    while it < iterations and derivs is not None:
         it += 1
-        jtj = (jac.T @ jac).tocsc()
-        grad = jac.T @ r_all
+        jtj, grad = normal_equations(r_all, derivs)
         diag = np.maximum(jtj.diagonal(), 1e-12)
         accepted = False
         for _ in range(12):
-            step = spla.spsolve((jtj + sp.diags(mu * diag)).tocsc(), -grad)
-            trial = s.copy()
-            trial[mask] = s[mask] + step
-            _, r_try, ok_try = linearise(trial, False)
+            # Symmetric positive definite: a symmetric fill-reducing order (minimum
+            # degree on A + A^T) with diagonal pivots is about twice as fast as the default.
+            lu = spla.splu(
+                jtj + sp.diags(mu * diag, format="csc"), permc_spec="MMD_AT_PLUS_A",
+                options={"SymmetricMode": True},
+            )
+            step = lu.solve(-grad)
+            trial = s_vec + step
+            r_try, ok_try, _ = residuals(trial, False)
             c_try = cost(r_try, ok_try)
             if c_try < c_now:
                 accepted = True
@@ -350,24 +494,28 @@ def _gauss_newton(
         if not accepted:
             converged = c_now <= 1e-20 * max(n_unknown, 1)
             break
-        s = trial
-        small = float(np.max(np.abs(step))) < tol * float(np.nanmedian(s))
+        s_vec = trial
+        small = float(np.max(np.abs(step))) < tol * float(np.median(s_vec))
         mu = max(mu / 5.0, 1e-10)
-        jac, r_all, ok = linearise(s, True)
+        r_all, ok, derivs = residuals(s_vec, True)
         c_now = cost(r_all, ok)
         if small:
             converged = True
             break
-    last = (jac, r_all)
+    s = np.full(mask.shape, np.nan)
+    s[mask] = s_vec
     # Curvature along the global mode: every s scaled so the median moves 1 mm.
     std = float("inf")
     curv = 0.0
-    jac, r_all = last
-    if jac is not None:
-        direction = s[mask] / float(np.nanmedian(s[mask]))
-        jd = jac @ direction
+    if derivs is not None:
+        d1i, d1j, d2i, d2j = derivs
+        direction = s_vec / float(np.median(s_vec))
+        jd = np.concatenate(
+            [d1i * direction[pi] + d1j * direction[pj], d2i * direction[pi] + d2j * direction[pj],
+             np.full(len(cue_idx), cue_weight) * direction[cue_idx]]
+        )
         curv = float(jd @ jd)
-        dof = max(len(r_all) - n_unknown, 1)
+        dof = max(n_rows - n_unknown, 1)
         var_r = float(r_all @ r_all) / dof
         if curv > 0:
             std = float(np.sqrt(var_r / curv))
@@ -427,7 +575,9 @@ def _initial_front(
     basis = np.stack([np.ones_like(x), x, y, x * x, x * y, y * y], axis=-1)
     index = -np.ones(m.shape, np.int64)
     index[m] = np.arange(int(m.sum()))
-    zero = np.zeros(geo.rays.shape)
+    pi, pj = _pairs(index)
+    every = np.ones(len(pi), bool)
+    model = _PixelModel(geo, m, n, n_group)
     use_cue = cue_target is not None and cue_mask is not None and bool((cue_mask & m).any())
 
     def s_of(coef: F64) -> F64:
@@ -436,9 +586,9 @@ def _initial_front(
 
     def residuals(coef: F64) -> F64:
         s = s_of(coef)
-        a1, a2, sn1, sn2, _ = _per_pixel(geo, s, n, n_group)
-        r1 = _pair_residuals(a1, sn1, zero, zero, m, index)[0]
-        r2 = _pair_residuals(a2, sn2, zero, zero, m, index)[0]
+        a1, a2, sn1, sn2, _, _, _ = model.evaluate(s[m])
+        r1, _, _ = _chord_terms(a1, sn1, pi, pj, every)
+        r2, _, _ = _chord_terms(a2, sn2, pi, pj, every)
         parts = [r1, r2]
         if use_cue and cue_target is not None and cue_mask is not None:
             sel = cue_mask & m
@@ -507,13 +657,46 @@ def _outliers(thickness_mm: F64, mask: Mask, k: float, size: int = 5) -> Mask:
     return out
 
 
-def clean_mask(mask: Mask, thickness_mm: F64, excess_mm: F64, path_mm: F64, params: SolverParams) -> Mask:
+def _clip_excess(
+    excess_mm: F64, var_mm2: F64, mask: Mask, size: int, labels: NDArray[np.int64], k: float, passes: int = 3
+) -> Mask:
+    """Drop pixels whose excess path is more than ``k`` sigma from the local plane fit.
+
+    With ``E_hat_j`` the :func:`local_plane_fit` of the kept pixels in the
+    window of ``j`` and ``h_j`` its leverage, pixel ``j`` is dropped when
+    ``|E_j - E_hat_j| > k sqrt(var_j (1 - h_j))``; repeated ``passes`` times.
+    """
+    keep = mask.copy()
+    for _ in range(passes):
+        fit, lev, _, _ = local_plane_fit(excess_mm, keep, size, labels=labels)
+        with np.errstate(invalid="ignore"):
+            resid = np.abs(excess_mm - fit)
+            # Pixels without a stated noise (var 0: exact data) are not tested.
+            bad = keep & (var_mm2 > 0) & (resid > k * np.sqrt(var_mm2 * np.clip(1.0 - lev, 0.0, 1.0)))
+        if not bad.any():
+            break
+        keep &= ~bad
+    return keep
+
+
+def clean_mask(
+    mask: Mask,
+    thickness_mm: F64,
+    excess_mm: F64,
+    path_mm: F64,
+    params: SolverParams,
+    *,
+    measured: Mask | None = None,
+) -> Mask:
     """Drop pixels whose depth is not a clean measurement of the glass.
 
     Removes pixels with ``E <= 0`` (glass only lengthens the path), pixels
     within ``params.hole_margin_px`` of a depth hole (their phase mixes with
-    the hole's saturated return) and, when ``params.window > 1``, outliers of
-    the per-pixel thickness and of the excess path (:func:`_outliers`).
+    the hole's saturated return), pixels within ``params.edge_margin_px`` of a
+    pixel that reads another surface (finite depth outside ``measured``: the
+    mount, the board seen beside the object; the lens blur mixes that return
+    in) and, when ``params.window > 1``, outliers of the per-pixel thickness
+    and of the excess path (:func:`_outliers`).
 
     Parameters
     ----------
@@ -521,22 +704,46 @@ def clean_mask(mask: Mask, thickness_mm: F64, excess_mm: F64, path_mm: F64, para
     thickness_mm, excess_mm, path_mm : ndarray, shape (H, W)
         Per-pixel closed-form thickness, excess path ``E`` and ``D``.
     params : SolverParams
+    measured : ndarray of bool, shape (H, W), optional
+        Every pixel seen through the object (``LightPaths.valid``); default
+        ``mask``.
 
     Returns
     -------
     ndarray of bool, shape (H, W)
     """
     out = mask & (excess_mm > 0)
+    square = np.ones((3, 3), bool)
     if params.hole_margin_px > 0:
-        near = ndimage.binary_dilation(
-            ~np.isfinite(path_mm), structure=np.ones((3, 3), bool), iterations=params.hole_margin_px
-        )
+        near = ndimage.binary_dilation(~np.isfinite(path_mm), structure=square, iterations=params.hole_margin_px)
         out &= ~near
+    if params.edge_margin_px > 0:
+        seen = mask if measured is None else measured
+        other = np.isfinite(path_mm) & ~seen
+        if other.any():
+            out &= ~ndimage.binary_dilation(other, structure=square, iterations=params.edge_margin_px)
     if params.window > 1:
         # The excess path is tested too: it is finite where the closed form has no root.
         for quantity in (thickness_mm, excess_mm):
             out &= ~_outliers(quantity, out, params.outlier_k, size=params.outlier_size_px)
     return out
+
+
+def _region_margin(labels: NDArray[np.int64], margin: int) -> Mask:
+    """Pixels within ``margin`` (chessboard) of a boundary between two regions."""
+    edge = np.zeros(labels.shape, bool)
+    for axis in (0, 1):
+        a = labels.take(np.arange(labels.shape[axis] - 1), axis=axis)
+        b = labels.take(np.arange(1, labels.shape[axis]), axis=axis)
+        cut = (a != b) & (a > 0) & (b > 0)
+        pad_lo = [(0, 0), (0, 0)]
+        pad_hi = [(0, 0), (0, 0)]
+        pad_lo[axis] = (0, 1)
+        pad_hi[axis] = (1, 0)
+        edge |= np.pad(cut, pad_lo) | np.pad(cut, pad_hi)
+    if not edge.any() or margin <= 0:
+        return edge
+    return np.asarray(ndimage.binary_dilation(edge, structure=np.ones((3, 3), bool), iterations=margin))
 
 
 def solve_default(lp: LightPaths, n: float, n_group: float, params: SolverParams) -> Reconstruction:
@@ -567,11 +774,22 @@ def solve_default(lp: LightPaths, n: float, n_group: float, params: SolverParams
     sep = np.linalg.norm(lp.board_mm[k_last] - b1, axis=-1)
 
     raw = plate_closed_form_from_offsets(v1, o, e, n, n_group)
-    mask = clean_mask(mask, raw.thickness_mm, e, lp.path_mm, params)
+    mask = clean_mask(mask, raw.thickness_mm, e, lp.path_mm, params, measured=lp.valid)
     if params.window > 1:
         labels = edge_regions(raw.thickness_mm, mask, jump=params.edge_jump_mm)
+        if params.edge_margin_px > 0:
+            # A step's wall mixes the returns of both sides into the pixels beside it.
+            mask &= ~_region_margin(labels, params.edge_margin_px - 1)
+            labels = np.where(mask, labels, 0)
     else:
         labels = mask.astype(np.int64)
+    board_normal, _, _ = fit_plane(b1[lp.valid])
+    # Expected variance of one pixel's excess path E = D - B1.V1: depth noise plus
+    # the part of the in-plane board noise along the ray.
+    cos2_b = _dot(v1, np.broadcast_to(board_normal, v1.shape)) ** 2
+    var_e = lp.sigma_path_mm**2 + lp.sigma_board_mm[0] ** 2 * (1.0 - cos2_b)
+    if params.window > 1 and params.clip_sigma > 0:
+        mask = _clip_excess(e, var_e, mask, params.window, labels, params.clip_sigma)
     stack = np.concatenate(
         [
             o,
@@ -585,21 +803,9 @@ def solve_default(lp: LightPaths, n: float, n_group: float, params: SolverParams
         axis=-1,
     )
     sm, count = masked_box_mean(stack, mask, params.window, labels=labels)
-    o_s, e_s, p_s = sm[..., 0:3], sm[..., 3], sm[..., 4]
     v2_s = _unit(v1 + sm[..., 5:8])
     var_d, var_b1, var_b2 = sm[..., 8], sm[..., 9], sm[..., 10]
-    timings["smooth_s"] = time.perf_counter() - t_start
-
-    cf = plate_closed_form_from_offsets(v1, o_s, e_s, n, n_group)
     n_indep = count / params.noise_correlation_px**2
-    board_normal, _, _ = fit_plane(b1[lp.valid])
-    sigma = closed_form_sigma(
-        v1, o_s, e_s, n, n_group,
-        var_path_mm2=var_d / np.maximum(count, 1.0),
-        var_board_mm2=var_b1 / np.maximum(n_indep, 1.0),
-        board_normal=board_normal,
-        floor_mm=lp.sigma_board_floor_mm,
-    )
 
     # Is the exit direction measurably different from the ray (wedge, lens)?
     dev = np.linalg.norm(v2_s - v1, axis=-1)
@@ -611,6 +817,30 @@ def solve_default(lp: LightPaths, n: float, n_group: float, params: SolverParams
         measured = bool(med_dev > 1e-7 and stat > 4.0)
     else:
         measured = params.exit_direction == "measured"
+    if measured and params.debias_window and params.window > 1:
+        # The measured model needs D, B1 and V2 consistent with the pixel's ray:
+        # remove the window mean's bias from the data's gradient and curvature.
+        sm_d, count = debiased_box_mean(stack[..., :8], mask, params.window, labels=labels)
+        sm = np.concatenate([sm_d, sm[..., 8:]], axis=-1)
+        n_indep = count / params.noise_correlation_px**2
+        v2_s = _unit(v1 + sm[..., 5:8])
+    o_s, e_s, p_s = sm[..., 0:3], sm[..., 3], sm[..., 4]
+    timings["smooth_s"] = time.perf_counter() - t_start
+
+    cf = plate_closed_form_from_offsets(v1, o_s, e_s, n, n_group)
+    # Scatter of E about its local plane beyond the stated noise (mixed or
+    # contaminated returns) scales the depth term (Birge ratio, at least 1).
+    chi_d = np.ones(mask.shape)
+    if params.scatter_inflation and params.window > 1:
+        chi_d = np.maximum(np.nan_to_num(window_chi2(e, var_e, mask, params.window, labels=labels), nan=1.0), 1.0)
+    sigma = closed_form_sigma(
+        v1, o_s, e_s, n, n_group,
+        var_path_mm2=chi_d * var_d / np.maximum(count, 1.0),
+        var_board_mm2=var_b1 / np.maximum(n_indep, 1.0),
+        board_normal=board_normal,
+        floor_mm=lp.sigma_board_floor_mm,
+    )
+
     if not measured:
         # The parallel model needs the closed form's physical root.
         mask &= cf.feasible
@@ -622,7 +852,7 @@ def solve_default(lp: LightPaths, n: float, n_group: float, params: SolverParams
     # Where the closed form has no root (strong deflection) its linearisation is
     # unavailable; the ToF term alone, sigma_D / (n_g - 1), stands in.
     sigma = np.where(
-        np.isfinite(sigma), sigma, np.sqrt(var_d / np.maximum(count, 1.0)) / (n_group - 1.0)
+        np.isfinite(sigma), sigma, np.sqrt(chi_d * var_d / np.maximum(count, 1.0)) / (n_group - 1.0)
     )
 
     b1_s = p_s[..., None] * v1 + o_s
@@ -651,15 +881,29 @@ def solve_default(lp: LightPaths, n: float, n_group: float, params: SolverParams
         if not rim.any():
             rim = mask
 
-    def fix_scale(s_hat: F64, m: Mask, stride: int) -> float:
+    def fix_scale(s_hat: F64, m: Mask, value: float | None = None) -> F64:
+        """Scale of each connected part of the integrated front (each has its own gauge)."""
+        ok = m & np.isfinite(s_hat)
+        comp, n_comp = ndimage.label(ok)
+        ids = np.arange(1, n_comp + 1)
         if cue == "mount" and s_target is not None and rim is not None:
-            sel = rim[::stride, ::stride] & m & np.isfinite(s_hat)
+            ratio = np.log(s_target) - np.log(s_hat)
+            sel = rim & ok
             if not sel.any():
-                sel = m & np.isfinite(s_hat)
-            st = s_target[::stride, ::stride]
-            return float(np.exp(np.median(np.log(st[sel]) - np.log(s_hat[sel]))))
-        dist_mm = float(params.distance_mm) if params.distance_mm is not None else 0.0
-        return dist_mm / float(np.median(s_hat[m & np.isfinite(s_hat)]))
+                sel = ok
+            c0 = float(np.median(ratio[sel]))
+            per = np.asarray(ndimage.median(ratio, labels=np.where(sel, comp, 0), index=ids), dtype=np.float64)
+            has = np.asarray(ndimage.sum_labels(sel, labels=comp, index=ids)) > 0
+            log_c = np.where(has, per, c0)
+        else:
+            target = float(params.distance_mm or 0.0) if value is None else value
+            # The median front range of every part is the target.
+            per = np.asarray(ndimage.median(s_hat, labels=comp, index=ids), dtype=np.float64)
+            log_c = np.log(target) - np.log(per)
+        out = np.full(m.shape, np.nan)
+        if n_comp:
+            out[ok] = np.exp(log_c[comp[ok] - 1])
+        return out
 
     position_std = float("nan")
     position_rise = 0.0
@@ -670,11 +914,12 @@ def solve_default(lp: LightPaths, n: float, n_group: float, params: SolverParams
         # Plane-parallel: the front normals are final; integrate once, fix the scale.
         s_hat = np.exp(integrate_log_range(v1, cf.normal, mask))
         if cue in ("mount", "distance"):
-            c = fix_scale(s_hat, mask, 1)
+            c = fix_scale(s_hat, mask)
         else:
             # Undetermined: a nominal placement halfway between camera and board.
             pm = float(np.median(p_s[mask]))
-            c = 0.5 * (pm - float(np.median(cf.inglass_mm[mask]))) / float(np.median(s_hat[mask]))
+            half = 0.5 * (pm - float(np.median(cf.inglass_mm[mask])))
+            c = fix_scale(s_hat, mask, half)
         s = c * s_hat
     else:
         # Mount cue: the mount plane touches the front surface (at every pixel for
@@ -688,7 +933,7 @@ def solve_default(lp: LightPaths, n: float, n_group: float, params: SolverParams
             start_normal = -mnormal if mnormal[2] > 0 else mnormal
         if cue == "distance":
             s_hat = np.exp(integrate_log_range(v1, cf.normal, mask))
-            cue_target = fix_scale(s_hat, mask, 1) * s_hat
+            cue_target = fix_scale(s_hat, mask) * s_hat
             cue_mask = mask
         coarse = max(1, mask.shape[1] // 24)
         s, start_spread = _initial_front(
@@ -740,6 +985,17 @@ def solve_default(lp: LightPaths, n: float, n_group: float, params: SolverParams
     else:
         thickness = cf.thickness_mm
     valid &= np.isfinite(thickness)
+    if measured:
+        # The thickness is not the plate closed form here: linearise the measured
+        # model itself in D, B1 and B2 at the solved front range.
+        sigma_m = _measured_sigma(
+            s, v1, b1_s, v2_s, e_s + p_s, n, n_group, sep, board_normal,
+            var_path_mm2=chi_d * var_d / np.maximum(count, 1.0),
+            var_b1_mm2=var_b1 / np.maximum(n_indep, 1.0),
+            var_b2_mm2=var_b2 / np.maximum(n_indep, 1.0),
+            floor_mm=lp.sigma_board_floor_mm,
+        )
+        sigma = np.where(np.isfinite(sigma_m), sigma_m, sigma)
 
     if cue == "mount":
         source, determined, position_std = "mount", True, float(mrms / np.sqrt(max(n_mount, 1.0)))
