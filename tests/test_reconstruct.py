@@ -553,3 +553,82 @@ def test_single_frame_uncertainty_comes_from_the_sensor_noise_model():
     np.testing.assert_allclose(axial_noise_mm(1000.0), 1.3)
     np.testing.assert_allclose(sigma, 1.3 * k, rtol=1e-12)
     np.testing.assert_allclose(path, 1000.0 * k, rtol=1e-6)
+
+
+def test_box_correlation_is_the_overlap_of_the_window_means():
+    from glassgauge.reconstruct.filters import masked_box_mean
+    from glassgauge.reconstruct.solver_default import _box_correlation
+
+    rng = np.random.default_rng(3)
+    m = np.zeros((60, 60), bool)
+    m[:, 15:] = True  # an edge at column 15
+    means = np.array([masked_box_mean(rng.standard_normal(m.shape), m, 9)[0] for _ in range(400)])
+    for col in (15, 17, 30):
+        for dv, du in ((0, 1), (1, 1), (0, 2), (2, 3)):
+            a, b = means[:, 20:40, col], means[:, 20 + dv:40 + dv, col + du]
+            emp = np.mean(a * b) / np.sqrt(np.mean(a * a) * np.mean(b * b))
+            va, ua = np.array([30]), np.array([col])
+            rho = _box_correlation(m, None, 9, va, ua, va + dv, ua + du)[0]
+            assert abs(rho - emp) < 0.03, (col, dv, du, rho, emp)
+    # Different regions share no pixels.
+    lab = np.where(np.arange(60)[None, :] < 40, 1, 2) * np.ones((60, 1), np.int64)
+    assert _box_correlation(m, lab, 9, np.array([30]), np.array([39]), np.array([30]), np.array([40]))[0] == 0.0
+
+
+def test_refined_measured_sigma_matches_the_spread_of_the_refined_thickness():
+    # The refined thickness samples the back-point map between pixels, whose
+    # window means are correlated but not identical: with the front range fixed,
+    # the sigma propagated through the bilinear footprint matches a Monte Carlo
+    # of window-mean depth noise; the pointwise sigma overstates it (about 9 %).
+    from glassgauge.reconstruct import solver_default as sd
+    from glassgauge.reconstruct.filters import masked_box_mean
+    from glassgauge.reconstruct.surfaces import thickness_along_normal
+
+    captured = {}
+    original = sd._measured_sigma
+
+    def spy(*args, **kwargs):
+        captured["args"], captured["kwargs"] = args, kwargs
+        return original(*args, **kwargs)
+
+    lp, _ = light_paths(wedge_scene(), rng=np.random.default_rng(100), sigma_d=0.1, sigma_b=0.05, mount_px=4)
+    sd._measured_sigma = spy
+    try:
+        reconstruct(lp, MAT, SolverParams())
+    finally:
+        sd._measured_sigma = original
+    s, rays, b1, v2, path, n, n_g, sep, bn = captured["args"]
+    kw = captured["kwargs"]
+    wmask, labels, refined = kw["window_mask"], kw["labels"], kw["refined"]
+    _, count = masked_box_mean(np.zeros(wmask.shape), wmask, 9, labels=labels)
+    var_d = np.where(wmask, 1.0 / np.maximum(count, 1.0), np.nan)
+    zero = np.zeros(wmask.shape)
+    common = dict(var_path_mm2=var_d, var_b1_mm2=zero, var_b2_mm2=zero)
+    pointwise = original(s, rays, b1, v2, path, n, n_g, sep, bn, **common)
+    # The depth channel alone, for the solved front range held fixed.
+    refined_sigma = original(
+        s, rays, b1, v2, path, n, n_g, sep, bn, **common,
+        refined=refined, window_mask=wmask, labels=labels, window=9, front_scatter=False,
+    )
+    a1 = s[..., None] * rays
+
+    def thickness(p):
+        t, _ = sd.solve_exit_distance(s, rays, b1, v2, p, n_g)
+        a2 = b1 - t[..., None] * v2
+        u = sd._unit(a2 - a1)
+        n1, n2 = sd._unit(rays - n * u), sd._unit(n * u - v2)
+        n1 *= np.where(sd._dot(n1, rays) > 0, -1.0, 1.0)[..., None]
+        n2 *= np.where(sd._dot(n2, rays) > 0, -1.0, 1.0)[..., None]
+        return thickness_along_normal(a1, n1, a2, n2, refined)
+
+    rng = np.random.default_rng(5)
+    t0, eps = thickness(path), 1e-2
+    draws = []
+    for _ in range(80):
+        z, _ = masked_box_mean(rng.standard_normal(wmask.shape), wmask, 9, labels=labels)
+        draws.append((thickness(path + eps * np.nan_to_num(z)) - t0) / eps)
+    emp = np.std(np.array(draws), axis=0)
+    assert refined.sum() > 500
+    ok = refined & (emp > 0)
+    assert 1.04 < np.median(pointwise[ok] / emp[ok]) < 1.15
+    assert 0.96 < np.median(refined_sigma[ok] / emp[ok]) < 1.04

@@ -27,7 +27,7 @@ from scipy import ndimage
 
 from glassgauge.errors import GlassgaugeError
 
-__all__ = ["geometric_normals", "integrate_log_range", "thickness_along_normal"]
+__all__ = ["geometric_normals", "integrate_log_range", "refinement_coordinates", "thickness_along_normal"]
 
 F64 = NDArray[np.float64]
 Mask = NDArray[np.bool_]
@@ -209,31 +209,73 @@ def thickness_along_normal(
 
     lam, hit = intersect(a2, n2)
     if refine:
-        q = np.where(m[..., None], a2, np.nan)
-        du = 0.5 * (np.roll(q, -1, axis=1) - np.roll(q, 1, axis=1))
-        dv = 0.5 * (np.roll(q, -1, axis=0) - np.roll(q, 1, axis=0))
-        jac = np.stack([du, dv], axis=-1)  # (H, W, 3, 2)
-        ok = np.isfinite(jac).all(axis=(-1, -2)) & m
-        jac = np.where(ok[..., None, None], jac, 0.0)
-        gram = np.einsum("...ki,...kj->...ij", jac, jac) + np.where(ok, 0.0, 1.0)[..., None, None] * np.eye(2)
-        rhs = np.einsum("...ki,...k->...i", jac, np.where(ok[..., None], hit - a2, 0.0))
-        step = np.linalg.solve(gram, rhs[..., None])[..., 0]
-        h, w = m.shape
-        vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
-        coords = [vv + step[..., 1], uu + step[..., 0]]
-        filled_a2 = np.where(np.isfinite(a2), a2, 0.0)
-        filled_n2 = np.where(np.isfinite(n2), n2, 0.0)
-        def sample(img: F64) -> F64:
-            return np.stack(
-                [ndimage.map_coordinates(img[..., c], coords, order=1, mode="nearest") for c in range(3)], -1
-            )
-
-        x2 = sample(filled_a2)
-        nx2 = sample(filled_n2)
-        nx2 /= np.maximum(np.linalg.norm(nx2, axis=-1, keepdims=True), 1e-300)
-        # Sample only where the whole bilinear footprint lies on the mask.
-        inside = ndimage.map_coordinates(m.astype(np.float64), coords, order=1, mode="constant") > 1 - 1e-9
-        use = ok & inside & np.isfinite(x2).all(axis=-1)
+        _, use, x2, nx2 = _newton_sample(a2, n2, m, hit)
         lam2, _ = intersect(x2, nx2)
         lam = np.where(use, lam2, lam)
     return np.where(m, np.abs(lam), np.nan)
+
+
+def _newton_sample(a2: F64, n2: F64, m: Mask, hit: F64) -> tuple[F64, Mask, F64, F64]:
+    """Newton step of :func:`thickness_along_normal` on the back point map.
+
+    Returns the pixel coordinates ``(v, u)`` of the step (shape (2, H, W)),
+    where the refined point is used, and the bilinearly sampled back points
+    and unit normals there.
+    """
+    q = np.where(m[..., None], a2, np.nan)
+    du = 0.5 * (np.roll(q, -1, axis=1) - np.roll(q, 1, axis=1))
+    dv = 0.5 * (np.roll(q, -1, axis=0) - np.roll(q, 1, axis=0))
+    jac = np.stack([du, dv], axis=-1)  # (H, W, 3, 2)
+    ok = np.isfinite(jac).all(axis=(-1, -2)) & m
+    jac = np.where(ok[..., None, None], jac, 0.0)
+    gram = np.einsum("...ki,...kj->...ij", jac, jac) + np.where(ok, 0.0, 1.0)[..., None, None] * np.eye(2)
+    rhs = np.einsum("...ki,...k->...i", jac, np.where(ok[..., None], hit - a2, 0.0))
+    step = np.linalg.solve(gram, rhs[..., None])[..., 0]
+    h, w = m.shape
+    vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
+    coords = np.stack([vv + step[..., 1], uu + step[..., 0]])
+    filled_a2 = np.where(np.isfinite(a2), a2, 0.0)
+    filled_n2 = np.where(np.isfinite(n2), n2, 0.0)
+
+    def sample(img: F64) -> F64:
+        return np.stack(
+            [ndimage.map_coordinates(img[..., c], coords, order=1, mode="nearest") for c in range(3)], -1
+        )
+
+    x2 = sample(filled_a2)
+    nx2 = sample(filled_n2)
+    nx2 /= np.maximum(np.linalg.norm(nx2, axis=-1, keepdims=True), 1e-300)
+    # Sample only where the whole bilinear footprint lies on the mask.
+    inside = ndimage.map_coordinates(m.astype(np.float64), coords, order=1, mode="constant") > 1 - 1e-9
+    use = ok & inside & np.isfinite(x2).all(axis=-1)
+    return coords, use, x2, nx2
+
+
+def refinement_coordinates(
+    front_mm: ArrayLike,
+    front_normal: ArrayLike,
+    back_mm: ArrayLike,
+    back_normal: ArrayLike,
+    mask: ArrayLike,
+) -> tuple[F64, Mask]:
+    """Where :func:`thickness_along_normal` samples the back point map.
+
+    Returns
+    -------
+    coords : ndarray, shape (2, H, W)
+        Pixel coordinates ``(v, u)`` of the refined back point; it is the
+        bilinear combination of the back points (and normals) of the four
+        pixels around them.
+    use : ndarray of bool, shape (H, W)
+        Pixels whose thickness uses the refined point (elsewhere the pixel's
+        own back point).
+    """
+    a1 = np.asarray(front_mm, dtype=np.float64)
+    n1 = np.asarray(front_normal, dtype=np.float64)
+    a2 = np.asarray(back_mm, dtype=np.float64)
+    n2 = np.asarray(back_normal, dtype=np.float64)
+    m = np.asarray(mask, dtype=bool)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lam = _dot(a2 - a1, n2) / _dot(n1, n2)
+    coords, use, _, _ = _newton_sample(a2, n2, m, a1 + lam[..., None] * n1)
+    return coords, use
