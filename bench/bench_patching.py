@@ -126,14 +126,9 @@ def simulated_map(scene_name: str, downsample: int, seed: int):
 
 def run_method(method, depth, holes, guide, dip):
     t0 = time.perf_counter()
-    if method.startswith("cnn"):
-        out = patch_depth(
-            depth,
-            holes,
-            method="cnn" if method == "cnn" else "cnn_hybrid",
-            guide=guide,
-            params=dip[method],
-        )
+    if method in dip:
+        registry_name, params = dip[method]
+        out = patch_depth(depth, holes, method=registry_name, guide=guide, params=params)
     else:
         out = patch_depth(depth, holes, method=method, guide=guide)
     return out, time.perf_counter() - t0
@@ -186,28 +181,36 @@ def timing(args, dip, rng) -> None:
     """Time the CNN on a 512 x 424 frame: crops + early stopping vs full-frame variants."""
     from glassgauge.patching import fit_dip
 
+    # The simulated plate30 frame at full resolution (512 x 424); all of its depth lies on the board's
+    # bounding box (the rest of the frame sees nothing in range), so that is what gets patched.
     shape = (424, 512)
+    sim_depth, sim_truth, sim_ir, scorable = simulated_map("plate30", 1, args.seed)
+    sim_holes = detect_holes(sim_depth, dilate_px=8)
+    scored = sim_holes & scorable & np.isfinite(sim_truth)
+    rows: dict[str, dict] = {"frame": {"board_crop": list(sim_depth.shape), "holes": float(sim_holes.mean())}}
+
+    def record(name, sec, out=None, cpu=None, **extra):
+        rmse = None if out is None else float(np.sqrt(np.mean((out[scored] - sim_truth[scored]) ** 2)))
+        rows[name] = {"seconds": sec, "cpu_seconds": cpu, "hole_rmse_mm": rmse, **extra}
+        print(f"{name:48s} {sec:8.2f} s (cpu {cpu})  rmse {rmse}", flush=True)
+
+    for m in ALL_CLASSICAL:
+        out, sec = run_method(m, sim_depth, sim_holes, sim_ir, dip)
+        record(m, sec, out)
+    for m in [m for m in args.methods.split(",") if m in dip]:
+        key, params = dip[m]
+        for scale in (1, 2):
+            c0 = time.process_time()
+            out, sec = run_method(m, sim_depth, sim_holes, sim_ir, {m: (key, replace(params, fit_scale=scale))})
+            record(f"{m} fit_scale {scale}, steps <= {params.steps}", sec, out, cpu=time.process_time() - c0)
     depth, truth, _ = synthetic_case("plate", shape, rng)
     holes = added_mask("blobs", truth, np.ones(shape, bool), rng)
     depth[holes] = np.nan
-    rows: dict[str, dict[str, float]] = {}
-
-    def record(name, sec, out=None, **extra):
-        rmse = None if out is None else float(np.sqrt(np.mean((out[holes] - truth[holes]) ** 2)))
-        rows[name] = {"seconds": sec, "hole_rmse_mm": rmse, **extra}
-        print(f"{name:40s} {sec:8.2f} s  rmse {rmse}", flush=True)
-
-    for m in ("biharmonic", "telea"):
-        out, sec = run_method(m, depth, holes, None, dip)
-        record(m, sec, out)
-    for m in [m for m in ("cnn", "cnn_hybrid") if m in args.methods.split(",")]:
-        out, sec = run_method(m, depth, holes, None, dip)
-        record(f"{m} crops+ES steps<={args.cnn_steps}", sec, out)
-    base = dip["cnn"]
+    base = dip["cnn"][1]
     n = args.per_step_steps
     for name, p in (
-        ("full frame fp32", base),
-        ("full frame channels-last", replace(base, channels_last=True)),
+        ("full frame fp32", replace(base, autocast_bf16=False, channels_last=False)),
+        ("full frame channels-last", replace(base, autocast_bf16=False, channels_last=True)),
         ("full frame bf16 autocast + channels-last", replace(base, autocast_bf16=True, channels_last=True)),
     ):
         sec = _per_step(depth, holes, p, n)
@@ -221,7 +224,7 @@ def timing(args, dip, rng) -> None:
     for label in ("cold", "warm"):
         d2, _, _ = synthetic_case("plate", shape, rng)
         tgt = np.where(m, 0.1 + 0.8 * (d2[rs, cs] - 650.0) / 200.0, 0.0)
-        fixed = replace(base, steps=args.warm_steps, early_stopping=False)
+        fixed = replace(base, steps=args.warm_steps, early_stopping=False, crop_margin_px=None)
         res = fit_dip(tgt, m, params=fixed, init_state=state)
         state = res.state_dict
         loss = float(res.loss_history[-1])
@@ -346,20 +349,30 @@ def write_tables(results: dict, methods: list[str], out: Path) -> str:
         "| " + " | ".join(f"{rel[m]:.2f}" for m in methods) + " |",
     ]
     # Ratios used by the issue's targets.
+    cnns = [m for m in methods if m.startswith("cnn")]
     ratio_lines = [
         "",
-        "| case | cnn / best paper | cnn / best all | hybrid / best paper | hybrid / best all |",
-        "|---|---|---|---|---|",
+        "| case | " + " | ".join(f"{m} / best paper | {m} / best all" for m in cnns) + " |",
+        "|---" * (1 + 2 * len(cnns)) + "|",
     ]
+    logs: dict[str, list[tuple[float, float]]] = {m: [] for m in cnns}
     for name, res in results.items():
-        r = {m: res["methods"][m]["rmse_mm"] for m in methods}
-        if not all(k in r for k in ("cnn", "cnn_hybrid", *ALL_CLASSICAL)):
+        r = {m: res["methods"][m]["rmse_mm"] for m in res["methods"]}
+        if not cnns or not all(k in r for k in (*cnns, *ALL_CLASSICAL)):
             continue
         bp = min(r[m] for m in PAPER_BASELINES)
         ba = min(r[m] for m in ALL_CLASSICAL)
+        for m in cnns:
+            logs[m].append((np.log(r[m] / bp), np.log(r[m] / ba)))
+        ratio_lines.append(f"| {name} | " + " | ".join(f"{r[m] / bp:.2f} | {r[m] / ba:.2f}" for m in cnns) + " |")
+    if any(logs.values()):
         ratio_lines.append(
-            f"| {name} | {r['cnn'] / bp:.2f} | {r['cnn'] / ba:.2f} | "
-            f"{r['cnn_hybrid'] / bp:.2f} | {r['cnn_hybrid'] / ba:.2f} |"
+            "| geometric mean | "
+            + " | ".join(
+                f"{np.exp(np.mean([a for a, _ in logs[m]])):.2f} | {np.exp(np.mean([b for _, b in logs[m]])):.2f}"
+                for m in cnns
+            )
+            + " |"
         )
     text = "Hole RMSE (mm)\n\n" + "\n".join(lines + ratio_lines) + "\n"
     (out / "results.md").write_text(text)
@@ -372,8 +385,11 @@ def main() -> None:
     ap.add_argument("--scenes", default="plate30,cylinder,wedge")
     ap.add_argument("--kinds", default="real,blobs,bands,blocks")
     ap.add_argument("--synthetic", default="plate,curved")
-    ap.add_argument("--cnn-steps", type=int, default=400)
-    ap.add_argument("--methods", default=",".join((*ALL_CLASSICAL, "cnn", "cnn_hybrid")))
+    ap.add_argument("--cnn-steps", type=int, default=1000)
+    ap.add_argument("--es-patience", type=int, default=300, help="ES-WMV patience of the CNN (steps)")
+    ap.add_argument("--fp32", action="store_true", help="CNN in fp32 instead of bf16 autocast + channels-last")
+    ap.add_argument("--cnn-seeds", type=int, default=1, help="CNN fits per case with seeds seed..seed+k-1 (mean RMSE)")
+    ap.add_argument("--methods", default=",".join((*ALL_CLASSICAL, "cnn", "cnn_ir")))
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--synthetic-downsample", type=int, default=2, help="synthetic map size factor")
@@ -389,10 +405,20 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(args.seed)
-    base = DipParams(steps=args.cnn_steps, seed=args.seed, use_guide=False, es_patience=150)
+    base = DipParams(
+        steps=args.cnn_steps,
+        seed=args.seed,
+        use_guide=False,
+        es_patience=args.es_patience,
+        autocast_bf16=not args.fp32,
+        channels_last=not args.fp32,
+    )
+    # label -> (patching.METHODS key, parameters): the paper's network, the same with the IR image as an
+    # extra input channel, and the hybrid on a smoothed biharmonic fill.
     dip = {
-        "cnn": base,
-        "cnn_hybrid": replace(base, base="biharmonic", base_sigma_px=2.0),
+        "cnn": ("cnn", base),
+        "cnn_ir": ("cnn", replace(base, use_guide=True)),
+        "cnn_hybrid": ("cnn_hybrid", replace(base, base="biharmonic", base_sigma_px=2.0)),
     }
     methods = [m for m in args.methods.split(",") if m]
 
@@ -445,6 +471,15 @@ def main() -> None:
             outputs[m] = out
             results[name]["methods"][m] = {**score(out, d, holes, scored, truth), "seconds": sec}
             r = results[name]["methods"][m]
+            if m in dip and args.cnn_seeds > 1:
+                # The fill of a hole across a depth edge depends on the fit's trajectory: average seeds.
+                per_seed = [r["rmse_mm"]]
+                for k in range(1, args.cnn_seeds):
+                    key, params = dip[m]
+                    o_k, _ = run_method(m, d, holes, ir, {m: (key, replace(params, seed=args.seed + k))})
+                    per_seed.append(score(o_k, d, holes, scored, truth)["rmse_mm"])
+                r["rmse_per_seed_mm"] = per_seed
+                r["rmse_mm"] = float(np.mean(per_seed))
             print(
                 f"{name:24s} {m:16s} rmse {r['rmse_mm']:7.3f} mae {r['mae_mm']:7.3f} {sec:7.2f} s",
                 flush=True,
@@ -454,7 +489,7 @@ def main() -> None:
             json.dumps(
                 {
                     "args": {k: str(v) for k, v in vars(args).items()},
-                    "dip": {k: asdict(v) for k, v in dip.items()},
+                    "dip": {k: {"method": m, **asdict(v)} for k, (m, v) in dip.items()},
                     "results": results,
                 },
                 indent=2,

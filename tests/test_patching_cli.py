@@ -62,6 +62,8 @@ def test_patch_png_needs_scale_and_refuses_existing_out(tmp_path, capsys):
     [
         ["--method", "joint_bilateral"],
         ["--method", "telea", "--steps", "5"],
+        ["--method", "telea", "--fit-scale", "2"],
+        ["--method", "cnn", "--fit-scale", "0"],
         ["--guide", "missing.tiff"],
     ],
 )

@@ -6,7 +6,7 @@ import torch
 
 from glassgauge.errors import GlassgaugeError
 from glassgauge.patching import DipParams, fit_dip, patch_depth
-from glassgauge.patching.dip import DipNet, _crop_boxes
+from glassgauge.patching.dip import DipNet, _coarsen, _crop_boxes
 
 # A two-level network (stride 4) keeps every fit well under a second.
 TINY = {
@@ -49,9 +49,13 @@ def test_paper_network_size_and_shape():
 
 
 def test_every_convolution_followed_by_batchnorm_and_leaky_relu():
-    layers = list(DipNet(2, (4, 8), 5, 3, sigmoid=True).body)
+    net = DipNet(2, (4, 8), 5, 3, sigmoid=True)
+    layers = list(net.body)
     convs = [i for i, m in enumerate(layers) if isinstance(m, torch.nn.Conv2d)]
-    for i in convs[:-1]:
+    head = list(net.out)
+    assert isinstance(head[0], torch.nn.Conv2d) and head[0].kernel_size == (1, 1)
+    assert isinstance(head[1], torch.nn.Sigmoid)
+    for i in convs:
         assert isinstance(layers[i + 1], torch.nn.BatchNorm2d)
         assert isinstance(layers[i + 2], torch.nn.LeakyReLU)
         assert layers[i + 2].negative_slope == pytest.approx(0.2)
@@ -136,6 +140,41 @@ def test_hybrid_guide_crop_and_warm_start():
     assert warm.loss_history[0] < first.loss_history[0]
 
 
+def test_callback_sees_the_output_at_the_requested_steps():
+    d, holes, _ = _scene()
+    target = np.where(holes, 0.0, (d - 690.0) / 40.0)
+    seen = []
+    res = fit_dip(
+        target, ~holes, params=DipParams(**TINY), callback=lambda k, loss, out: seen.append((k, loss, out.shape)),
+        callback_every=10,
+    )
+    assert [k for k, _, _ in seen] == [0, 10, 20, 29]
+    assert all(shape == (H, W) for _, _, shape in seen)
+    assert seen[-1][1] == pytest.approx(res.loss_history[-1])
+    with pytest.raises(GlassgaugeError, match="callback_every"):
+        fit_dip(target, ~holes, params=DipParams(**TINY), callback_every=0)
+
+
+def test_coarsen_is_the_masked_block_mean():
+    x = np.arange(20.0).reshape(4, 5)
+    known = np.ones((4, 5), bool)
+    known[0, 0] = False
+    mean, ok = _coarsen(x, known, 2)
+    assert mean.shape == (2, 3) and ok.all()
+    assert mean[0, 0] == pytest.approx((1 + 5 + 6) / 3)  # the unknown pixel is left out
+    assert mean[1, 2] == pytest.approx((14 + 14 + 19 + 19) / 4)  # edge-padded last column
+    none_known = np.zeros((4, 5), bool)
+    assert not _coarsen(x, none_known, 2)[1].any()
+
+
+def test_coarse_fit_keeps_valid_pixels_and_fills_a_plane():
+    d, holes, truth = _scene()
+    p = DipParams(**{**TINY, "steps": 60}, fit_scale=2)
+    out = patch_depth(d, holes, method="cnn", params=p)
+    np.testing.assert_array_equal(out[~holes], d[~holes])
+    assert np.sqrt(np.mean((out[holes] - truth[holes]) ** 2)) < 5.0
+
+
 def test_crop_boxes_merge_and_fall_back_to_full_frame():
     holes = np.zeros((100, 120), bool)
     holes[10:14, 10:14] = True
@@ -163,6 +202,7 @@ def test_crop_boxes_merge_and_fall_back_to_full_frame():
         {"crop_margin_px": -2},
         {"input_noise_std": -0.1},
         {"seed": -1},
+        {"fit_scale": 0},
     ],
 )
 def test_params_validated(kwargs):

@@ -68,6 +68,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--steps", type=int, default=None, help="CNN: Adam steps (default 3000)")
     p.add_argument("--seed", type=int, default=0, help="CNN: random seed (default %(default)s)")
     p.add_argument("--device", default="auto", help="CNN: auto, cpu or cuda (default %(default)s)")
+    p.add_argument(
+        "--fit-scale", type=int, default=1, help="CNN: fit on a grid this many times coarser (default %(default)s)"
+    )
+    p.add_argument("--fp32", action="store_true", help="CNN: fp32 instead of bf16 autocast + channels-last")
     p.add_argument("--progress", action="store_true", help="CNN: show a progress bar with the loss")
     p.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
     p.set_defaults(func=run)
@@ -124,11 +128,20 @@ def run(args: argparse.Namespace) -> int:
     )
     params: DipParams | None = None
     if args.method.startswith("cnn"):
-        params = DipParams(seed=args.seed, device=args.device, progress=args.progress)
+        params = DipParams(
+            seed=args.seed,
+            device=args.device,
+            progress=args.progress,
+            fit_scale=args.fit_scale,
+            autocast_bf16=not args.fp32,
+            channels_last=not args.fp32,
+        )
         if args.steps is not None:
             params = replace(params, steps=args.steps)
     elif args.steps is not None:
         raise GlassgaugeError(f"--steps: only the CNN methods take steps, not {args.method!r}")
+    elif args.fit_scale != 1 or args.fp32:
+        raise GlassgaugeError(f"--fit-scale/--fp32: only the CNN methods take them, not {args.method!r}")
     filled = patch_depth(depth, holes, method=args.method, guide=guide, params=params)
     out.parent.mkdir(parents=True, exist_ok=True)
     tifffile.imwrite(out, filled.astype(np.float32))

@@ -116,8 +116,10 @@ METHODS: dict[str, Filler] = {
     "cnn_hybrid": _cnn_hybrid,
 }
 
-#: The pipeline's default patcher (chosen by bench/bench_patching.py; docs/patching.md).
-DEFAULT_METHOD = "gaussian"
+#: Default of :func:`patch_depth` and ``glassgauge patch``: the best classical fill of the depth-domain
+#: benchmark at 10 ms per frame (bench/bench_patching.py; docs/patching.md). The CNN is better on most
+#: cases at 100 s per frame; the pipeline's own default is ``pipeline.DEFAULT_PATCHER``.
+DEFAULT_METHOD = "fgs"
 
 
 def patch_depth(

@@ -39,6 +39,7 @@ from __future__ import annotations
 import contextlib
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -58,6 +59,7 @@ from glassgauge.patching.params import DipParams
 __all__ = ["DipNet", "DipParams", "DipResult", "fit_dip", "patch_dip"]
 
 F32 = NDArray[np.float32]
+F64 = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -138,15 +140,25 @@ class DipNet(nn.Module):
             layers += [nn.Upsample(scale_factor=2, mode="nearest")]
             layers += _conv(cin, w, kernel_up) + _conv(w, w, 1)
             cin = w
-        layers += [nn.Conv2d(cin, 1, 1)]
-        if sigmoid:
-            layers += [nn.Sigmoid()]
         self.body = nn.Sequential(*layers)
+        head: list[nn.Module] = [nn.Conv2d(cin, 1, 1)]
+        if sigmoid:
+            head += [nn.Sigmoid()]
+        self.out = nn.Sequential(*head)
+
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        """Last hidden feature map, shape (N, widths[0], H, W)."""
+        feat: torch.Tensor = self.body(x)
+        return feat
+
+    def head(self, feat: torch.Tensor) -> torch.Tensor:
+        """Output channel from the hidden features (1 x 1 convolution, sigmoid in paper mode)."""
+        out: torch.Tensor = self.out(feat)
+        return out
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Map the input code to one output channel of the same size."""
-        out: torch.Tensor = self.body(x)
-        return out
+        return self.head(self.features(x))
 
 
 def _resolve_device(name: str) -> torch.device:
@@ -170,6 +182,8 @@ def fit_dip(
     extra_inputs: ArrayLike | None = None,
     base: ArrayLike | None = None,
     init_state: dict[str, torch.Tensor] | None = None,
+    callback: Callable[[int, float, NDArray[np.float32]], None] | None = None,
+    callback_every: int = 50,
 ) -> DipResult:
     """Fit the untrained network to the valid pixels of one (normalised) region.
 
@@ -189,6 +203,12 @@ def fit_dip(
         Hybrid mode: the output is ``base + f_theta(z)`` without sigmoid.
     init_state : dict, optional
         Weights to start from (warm start from a previous frame of the same size).
+    callback : callable, optional
+        Called as ``callback(step, loss, output)`` every ``callback_every`` steps and
+        at the last step, with ``output`` the current (h, w) output in normalised units
+        (for monitoring a fit, e.g. the error against a known truth in a benchmark).
+    callback_every : int
+        Steps between callback calls.
 
     Returns
     -------
@@ -203,6 +223,8 @@ def fit_dip(
         raise GlassgaugeError(f"mask: expected shape {x0.shape}, got {m.shape}")
     if not m.any():
         raise GlassgaugeError("mask: no valid pixel to fit")
+    if isinstance(callback_every, bool) or not isinstance(callback_every, int) or callback_every < 1:
+        raise GlassgaugeError(f"callback_every: expected an integer >= 1, got {callback_every!r}")
     h, w = x0.shape
     s = params.stride
     min_size = _min_size(params)
@@ -264,8 +286,9 @@ def fit_dip(
                 noise = torch.randn(z.shape, generator=gen, device=device)
                 zin = z + params.input_noise_std * noise.contiguous(memory_format=fmt)
             with autocast:
-                out = net(zin)
-            out = out.float()
+                feat = net.features(zin)
+            # The 1 x 1 output head runs in fp32: bf16's 8-bit mantissa would quantise the depth.
+            out = net.head(feat.float())
             if base_t is not None:
                 out = out + base_t
             loss = (((out - tgt) * msk) ** 2).sum() / n_valid
@@ -276,6 +299,9 @@ def fit_dip(
             last_out = out.detach()
             bar.update(1)
             bar.set_postfix(loss=f"{loss_val:.2e}")
+            if callback is not None and (step % callback_every == 0 or step == params.steps - 1):
+                view = last_out[0, 0, pads[0][0] : pads[0][0] + h, pads[1][0] : pads[1][0] + w]
+                callback(step, loss_val, view.cpu().numpy().astype(np.float32))
             if not params.early_stopping:
                 continue
             window.append(last_out[hole_sel] if hole_sel.any() else last_out.flatten())
@@ -359,6 +385,26 @@ def _crop_boxes(
     return [(slice(b[0], b[1]), slice(b[2], b[3])) for b in boxes]
 
 
+def _coarsen(values: NDArray[np.floating], known: NDArray[np.bool_], f: int) -> tuple[F64, NDArray[np.bool_]]:
+    """Masked ``f x f`` block mean ``sum(m x) / sum(m)`` and the blocks with any known pixel.
+
+    The image is edge-padded to a multiple of ``f``; ``f = 1`` returns the input.
+    """
+    x = np.asarray(values, dtype=np.float64)
+    if f == 1:
+        return x, known
+    h, w = x.shape
+    pad = ((0, (-h) % f), (0, (-w) % f))
+    xp = np.pad(np.where(known, x, 0.0), pad, mode="edge")
+    mp = np.pad(known, pad, mode="edge").astype(np.float64)
+    hb, wb = xp.shape[0] // f, xp.shape[1] // f
+    num = (xp * mp).reshape(hb, f, wb, f).sum(axis=(1, 3))
+    den = mp.reshape(hb, f, wb, f).sum(axis=(1, 3))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(den > 0, num / np.maximum(den, 1e-300), 0.0)
+    return mean, den > 0
+
+
 def patch_dip(
     depth_mm: ArrayLike,
     holes: ArrayLike,
@@ -407,7 +453,8 @@ def patch_dip(
             blurred = cv2.GaussianBlur(base_full, (0, 0), p.base_sigma_px, borderType=cv2.BORDER_REFLECT)
             base_full = np.asarray(blurred, dtype=np.float64)
     out = depth.copy()
-    for rs, cs in _crop_boxes(hole, p.crop_margin_px, p.stride, _min_size(p)):
+    # Padded areas are compared at the fitted (coarse) resolution.
+    for rs, cs in _crop_boxes(hole, p.crop_margin_px, p.stride * p.fit_scale, _min_size(p) * p.fit_scale):
         sub = depth[rs, cs].astype(np.float64)
         known = ~hole[rs, cs]
         if not known.any():
@@ -418,23 +465,30 @@ def patch_dip(
         def norm(a: NDArray[np.float64], lo: float = lo, span: float = span) -> NDArray[np.float64]:
             return 0.1 + 0.8 * (a - lo) / span
 
-        target = np.where(known, norm(sub), 0.0)
+        f = p.fit_scale
+        target, fit_known = _coarsen(np.where(known, norm(sub), 0.0), known, f)
         extra = []
         if gimg is not None:
-            extra.append(gimg[rs, cs])
+            extra.append(_coarsen(gimg[rs, cs], np.ones_like(known), f)[0])
         base = None
         if base_full is not None:
-            base = norm(base_full[rs, cs])
+            base = _coarsen(norm(base_full[rs, cs]), np.ones_like(known), f)[0]
             extra.append(np.clip(base, -0.5, 1.5))
         res = fit_dip(
             target,
-            known,
+            fit_known,
             params=p,
             extra_inputs=np.stack(extra) if extra else None,
             base=base,
             init_state=init_state,
         )
-        region = (res.output.astype(np.float64) - 0.1) / 0.8 * span + lo
+        fitted = res.output.astype(np.float64)
+        if f > 1:
+            # Bilinear upsampling back to the crop (pixel centres aligned by cv2.resize).
+            size = (sub.shape[1] + (-sub.shape[1]) % f, sub.shape[0] + (-sub.shape[0]) % f)
+            up = np.asarray(cv2.resize(fitted, size, interpolation=cv2.INTER_LINEAR), dtype=np.float64)
+            fitted = up[: sub.shape[0], : sub.shape[1]]
+        region = (fitted - 0.1) / 0.8 * span + lo
         sub_out = out[rs, cs]
         sub_out[~known] = region[~known].astype(np.float32)
     if not np.isfinite(out).all():

@@ -50,10 +50,16 @@ class DipParams:
         ``es_patience`` steps, and return the output at that minimum.
     es_window, es_patience : int
         ES-WMV window and patience in steps.
+    fit_scale : int
+        Fit the network on a ``fit_scale``-times coarser grid (valid pixels
+        block-averaged) and fill the holes from its bilinearly upsampled output:
+        ``fit_scale^2`` times fewer pixels per step (coarse-to-fine speed-up);
+        1 fits at full resolution.
     autocast_bf16 : bool
-        Run the forward pass under bfloat16 autocast.
+        Run the forward pass under bfloat16 autocast (the 1 x 1 output head stays
+        fp32); 2.6 x faster per step than fp32 on 2 CPU cores (BENCHMARKS.md).
     channels_last : bool
-        Use the channels-last memory format.
+        Use the channels-last memory format (1.6 x faster than the default format on CPU).
     progress : bool
         Show a tqdm progress bar with the loss.
     """
@@ -73,12 +79,13 @@ class DipParams:
     early_stopping: bool = True
     es_window: int = 100
     es_patience: int = 300
-    autocast_bf16: bool = False
-    channels_last: bool = False
+    fit_scale: int = 1
+    autocast_bf16: bool = True
+    channels_last: bool = True
     progress: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("steps", "es_window", "es_patience", "seed"):
+        for name in ("steps", "es_window", "es_patience", "seed", "fit_scale"):
             value = getattr(self, name)
             minimum = 0 if name == "seed" else 1
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
