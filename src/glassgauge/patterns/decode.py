@@ -538,8 +538,9 @@ def decode_board(ir: ArrayLike, spec: BoardPatternSpec, params: DecodeParams | N
     if valid.sum() < params.min_valid_fraction * lit.sum():
         raise GlassgaugeError(
             f"ir: only {100 * valid.sum() / lit.sum():.0f} % of the pixels with contrast decode "
-            f"consistently; the stack is probably not in the order {names} or the spec does "
-            "not match"
+            f"consistently; the stack is probably not in the order {names}, the spec does "
+            f"not match, or the finest stripes ({spec.stripe_width_x_mm:g} x {spec.stripe_width_y_mm:g} mm) "
+            "are not resolved by the camera's pixels at this board distance (use a board with fewer bits)"
         )
     nan = np.float64(np.nan)
     return BoardDecode(
