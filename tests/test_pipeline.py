@@ -154,3 +154,58 @@ def test_measure_fixes_the_plate_position_with_the_detected_mount():
     ok = m.valid & glass(capture)
     err = np.linalg.norm(m.front_mm[ok] - truth.front_mm[ok], axis=-1)
     assert np.median(err) < 1.0
+
+
+def test_fill_sigma_is_larger_where_the_fill_extrapolates():
+    from glassgauge.patching import patch_depth
+    from glassgauge.pipeline import _fill_sigma
+
+    rng = np.random.default_rng(0)
+    yy, xx = np.mgrid[0:100, 0:100].astype(np.float64)
+    measured = np.zeros((100, 100), dtype=bool)
+    measured[10:90, 10:90] = True
+    # A tilted excess path with a little noise: interpolated well, extrapolated flat at the rim.
+    excess = 50.0 + 0.1 * yy + 0.05 * xx + rng.normal(0.0, 0.05, yy.shape)
+    sigma = np.full(yy.shape, 0.05)
+    inner = (yy - 60.0) ** 2 + (xx - 60.0) ** 2 < 8.0**2
+    rim = ((yy - 10.0) ** 2 + (xx - 30.0) ** 2 < 10.0**2) & measured
+    target = inner | rim
+    measured &= ~target
+
+    def fill_crop(values: np.ndarray, hide: np.ndarray) -> np.ndarray:
+        return np.asarray(patch_depth(np.where(hide, np.nan, values), hide, method="fgs"), dtype=np.float64)
+
+    out = _fill_sigma(np.where(measured, excess, np.nan), sigma, measured, target, fill_crop, 9)
+    assert np.isfinite(out[target]).all() and not np.isfinite(out[~target]).any()
+    assert np.median(out[rim]) > 1.5 * np.median(out[inner])
+
+
+def test_holes_across_a_step_are_not_filled():
+    from glassgauge.pipeline import _holes_across_regions
+
+    h, w = 40, 60
+    thickness = np.full((h, w), 20.0)
+    thickness[:, 30:] = 25.0  # a 5 mm step at column 30
+    valid = np.ones((h, w), bool)
+    across = np.zeros((h, w), bool)
+    across[15:25, 25:35] = True
+    inside = np.zeros((h, w), bool)
+    inside[5:12, 5:12] = True
+    out = _holes_across_regions(across | inside, thickness, valid, jump_mm=0.6)
+    np.testing.assert_array_equal(out, across)
+
+
+def test_wedge_holes_stay_unmeasured_with_a_fill():
+    scene = replace(
+        builtin_scene("wedge"),
+        sensor=SensorSpec(intrinsics=SMALL_CAMERA, supersample=1, lens_blur_sigma_px=0.5),
+        board=BoardPatternSpec(bits_x=6, bits_y=6, phase_steps=4),
+        n_frames=5,
+    ).with_options(noise=False)
+    capture = simulate_capture(scene, seed=3)
+    unpatched = measure(capture, MeasureParams(patcher="none"))
+    patched = measure(capture, MeasureParams(patcher="fgs"))
+    if "measured" not in unpatched.message:
+        pytest.skip("the small wedge was solved with the parallel model")
+    assert "holes left unmeasured" in patched.message
+    np.testing.assert_array_equal(patched.valid, unpatched.valid)

@@ -229,14 +229,14 @@ def measure(
         decoded = decode_board(first.object.ir, capture.board)
     with timer.stage("patching"):
         filled = np.zeros(intr.shape, dtype=bool)
+        unpatched = paths
+        dip: DipParams | None = None
         if params.patcher != "none":
-            dip: DipParams | None = None
             if params.patcher.startswith("cnn"):
                 dip = DipParams(seed=params.seed, progress=progress)
                 if params.cnn_steps is not None:
                     dip = replace(dip, steps=params.cnn_steps)
             paths, filled = patch_light_paths(paths, holes, params.patcher, dip, guide=_white_ir(capture, "object"))
-        depth_after = np.asarray(path_to_zdepth(np.where(filled, paths.path_mm, path_holes), intr), dtype=np.float64)
     with timer.stage("reconstruct"):
         known_region = None
         if params.known_region is not None:
@@ -248,13 +248,38 @@ def measure(
             position_cue=params.position_cue,
             distance_mm=params.front_distance_mm,
         )
-        rec = reconstruct(
-            paths,
-            _material(capture, params),
-            solver_params,
-            known_thickness_mm=params.known_thickness_mm,
-            known_region=known_region,
-        )
+        def solve(light_paths: Any) -> Any:
+            return reconstruct(
+                light_paths,
+                _material(capture, params),
+                solver_params,
+                known_thickness_mm=params.known_thickness_mm,
+                known_region=known_region,
+            )
+
+        rec = solve(paths)
+        fill_note = ""
+        if filled.any() and rec.extra.get("exit_mode") == "measured":
+            # The fill of E and of the exit lines assumes a locally plane-parallel object; on wedges and
+            # lenses it was measured 0.36-1.08 mm off (docs/pipeline.md), so their holes stay unmeasured.
+            rec = solve(unpatched)
+            paths, filled = unpatched, np.zeros(intr.shape, dtype=bool)
+            fill_note = (
+                "; holes left unmeasured: the exit direction is measured (not plane-parallel), "
+                "where filling is not trusted"
+            )
+        elif filled.any():
+            straddling = _holes_across_regions(
+                filled, np.asarray(rec.thickness_mm), np.asarray(rec.valid), solver_params.edge_jump_mm
+            )
+            if straddling.any():
+                # Nothing in the data says where a step's wall runs inside a hole: fill the others only.
+                paths, filled = patch_light_paths(
+                    unpatched, holes & ~straddling, params.patcher, dip, guide=_white_ir(capture, "object")
+                )
+                rec = solve(paths)
+                fill_note = f"; {int(straddling.sum())} hole pixels left unmeasured: their holes cross a step"
+    depth_after = np.asarray(path_to_zdepth(np.where(filled, paths.path_mm, path_holes), intr), dtype=np.float64)
 
     truth = capture.ground_truth
     gt_thickness = None if truth is None else np.asarray(truth.thickness_mm, dtype=np.float64)
@@ -284,7 +309,7 @@ def measure(
         solver=params.solver,
         patcher=params.patcher,
         converged=bool(rec.converged),
-        message=str(rec.message),
+        message=str(rec.message) + fill_note,
         position_determined=bool(rec.position_determined),
         position_source=str(rec.position_source),
         position_std_mm=_finite_or_none(getattr(rec, "position_std_mm", None)),
@@ -296,6 +321,33 @@ def measure(
         source=source,
         versions={"glassgauge": __version__},
     )
+
+
+def _holes_across_regions(
+    filled: NDArray[np.bool_], thickness_mm: F64, valid: NDArray[np.bool_], jump_mm: float, ring_px: int = 3
+) -> NDArray[np.bool_]:
+    """Filled hole components whose measured border lies in more than one edge-separated region.
+
+    The regions are those of the solver (``reconstruct.filters.edge_regions``
+    on the thickness of the measured, unfilled pixels, split where it jumps
+    by more than ``jump_mm``): a hole bordered by two of them spans a step's
+    wall, whose position inside the hole no fill can know.
+    """
+    from scipy import ndimage
+
+    from glassgauge.reconstruct.filters import edge_regions
+
+    regions = edge_regions(np.where(valid & ~filled, thickness_mm, np.nan), valid & ~filled, jump=jump_mm)
+    comps, _ = ndimage.label(filled)
+    out = np.zeros(filled.shape, dtype=bool)
+    border_ok = valid & ~filled & (regions > 0)
+    for k, sl in enumerate(ndimage.find_objects(comps), start=1):
+        grown = tuple(slice(max(s.start - ring_px, 0), s.stop + ring_px) for s in sl)
+        comp = comps[grown] == k
+        ring = ndimage.binary_dilation(comp, iterations=ring_px) & border_ok[grown]
+        if len(np.unique(regions[grown][ring])) > 1:
+            out[grown] |= comp
+    return out
 
 
 def _finite_or_none(value: float | None) -> float | None:
@@ -353,6 +405,175 @@ def _fill_board_points(
     return out
 
 
+#: Hold-out copies of each hole component used to measure the fill error.
+FILL_SIGMA_COPIES = 4
+#: Edges (px) of the bins of distance to the nearest measured pixel.
+FILL_SIGMA_BINS_PX = (0.0, 2.0, 4.0, 8.0, 16.0)
+
+
+def _correlate_valid(image: NDArray[np.bool_], kernel: NDArray[np.bool_]) -> F64:
+    """``sum(image[r:r+h, c:c+w] * kernel)`` for every top-left corner ``(r, c)`` (FFT)."""
+    h, w = kernel.shape
+    shape = (image.shape[0] + h, image.shape[1] + w)
+    spec = np.fft.rfft2(image.astype(np.float64), shape) * np.conj(np.fft.rfft2(kernel.astype(np.float64), shape))
+    full = np.fft.irfft2(spec, shape)
+    return np.asarray(full[: image.shape[0] - h + 1, : image.shape[1] - w + 1], dtype=np.float64)
+
+
+def _copy_positions(
+    comp: NDArray[np.bool_], measured: NDArray[np.bool_], target: NDArray[np.bool_], margin: int, band: int
+) -> list[NDArray[np.bool_]]:
+    """Masks of up to ``FILL_SIGMA_COPIES`` disjoint copies of ``comp`` lying on measured pixels.
+
+    Copies are the component translated and turned by multiples of 90 degrees.
+    Each copy keeps ``margin`` px from every hole; the ones whose border band
+    (``band`` px wide) holds unmeasured (off-object) pixels in the same
+    proportion as the component's own band are taken first, so a hole at the
+    rim is validated by copies at the rim (one-sided extrapolation) and an
+    inner hole by copies away from it.
+    """
+    from scipy.ndimage import binary_dilation
+
+    rows, cols = np.nonzero(comp)
+    shape = comp[rows.min() : rows.max() + 1, cols.min() : cols.max() + 1]
+    outside = ~measured & ~target
+    blocked = binary_dilation(target, iterations=margin)
+
+    def ring(m: NDArray[np.bool_]) -> NDArray[np.bool_]:
+        return binary_dilation(np.pad(m, band), iterations=band) & ~np.pad(m, band)
+
+    own_ring = binary_dilation(comp, iterations=band) & ~comp
+    own = float(outside[own_ring].mean()) if own_ring.any() else 0.0
+    candidates: list[tuple[float, int, int, NDArray[np.bool_]]] = []
+    for k in range(4):
+        cm = np.rot90(shape, k)
+        rg = ring(cm)
+        on = _correlate_valid(measured, cm)
+        bad = _correlate_valid(blocked, cm)
+        touch = _correlate_valid(np.pad(outside, band), rg)
+        n = float(cm.sum())
+        ok = (on > n - 0.5) & (bad < 0.5)
+        for r, c in zip(*np.nonzero(ok), strict=True):
+            frac = touch[r, c] / float(rg.sum())
+            candidates.append((abs(frac - own), int(r), int(c), cm))
+    candidates.sort(key=lambda t: t[0])
+    chosen: list[NDArray[np.bool_]] = []
+    used = np.zeros_like(measured)
+    for _, r, c, cm in candidates:
+        if len(chosen) >= FILL_SIGMA_COPIES:
+            break
+        m = np.zeros_like(measured)
+        m[r : r + cm.shape[0], c : c + cm.shape[1]] = cm
+        if (m & used).any():
+            continue
+        chosen.append(m)
+        used |= binary_dilation(m, iterations=margin)
+    return chosen
+
+
+def _fill_sigma(
+    excess: F64,
+    sigma: F64,
+    measured: NDArray[np.bool_],
+    target: NDArray[np.bool_],
+    fill_crop: Callable[[F64, NDArray[np.bool_]], F64],
+    window_px: int,
+    fallback: float = 0.0,
+) -> F64:
+    """Path sigma of the filled pixels from hold-out copies of their holes.
+
+    Every component of ``target`` is copied (translated, turned) onto measured
+    pixels (:func:`_copy_positions`), the copy is hidden and filled with the
+    same method, and the residual ``r = fill - E`` is binned by the distance
+    to the nearest measured pixel. The fill variance of a bin is
+    ``mean(r^2) - mean(sigma^2)`` (the measured pixels' own noise removed),
+    at least zero and non-decreasing with distance. A fill error is common to
+    the solver's whole averaging window, so ``r`` and the noise are window
+    means over the object, as the solver takes them (the noise variance falls
+    by the pixel count, the fill error does not).
+
+    The copies sit on clean data; the hole's own border may not (the biased
+    ring around a specular spot, the plate's rim). So the border
+    (``window_px // 2`` px) of the hole itself is hidden and filled from
+    further out as well, the same is done around every copy, and the border's
+    excess over the copies' ``mean(r^2) - mean(sigma^2)`` is spread to the
+    hole's pixels by a Gaussian-weighted mean (scale ``window_px``) and added.
+    The returned per-pixel path sigma is ``sqrt(var * window_px^2)``, NaN off
+    ``target``; a component where no copy fits gets the border term alone,
+    at least ``fallback``.
+    """
+    from scipy.ndimage import binary_dilation, distance_transform_edt, gaussian_filter, label, uniform_filter
+
+    out = np.full(target.shape, np.nan)
+    labels, n_comp = label(target)
+    edges = np.asarray(FILL_SIGMA_BINS_PX[1:], dtype=np.float64)
+    n_bins = len(edges) + 1
+    dist_target = distance_transform_edt(~measured)
+    area = float(window_px**2)
+    width = max(window_px // 2, 1)
+    averaged = (measured | target).astype(np.float64)
+
+    def held_out(hidden: NDArray[np.bool_], on: NDArray[np.bool_]) -> tuple[F64, F64]:
+        """Squared window-mean residual of the fill of ``hidden`` and its noise part, on ``on``."""
+        resid = np.where(on, fill_crop(excess, ~measured | hidden) - excess, 0.0)
+        # Window means over the object, as the solver averages (the other pixels keep their data, residual 0):
+        # the noise drops by the pixel count, the fill error does not.
+        count = np.maximum(uniform_filter(averaged, window_px) * area, 1.0)
+        mean_r = uniform_filter(resid, window_px) * area / count
+        mean_s2 = uniform_filter(np.where(on, sigma, 0.0) ** 2, window_px) * area / count**2
+        return mean_r[on] ** 2, mean_s2[on]
+
+    for i in range(1, n_comp + 1):
+        comp = labels == i
+        var = np.full(n_bins, np.nan)
+        r2: list[F64] = []
+        s2: list[F64] = []
+        dists: list[F64] = []
+        ring_fill: list[float] = []
+        for copy in _copy_positions(comp, measured, target, margin=width, band=window_px):
+            res_c, noise_c = held_out(copy, copy)
+            r2.append(res_c)
+            s2.append(noise_c)
+            dists.append(distance_transform_edt(~(measured & ~copy))[copy])
+            # The same hold-out of the copy's border: what a clean border's fill error is.
+            ring_c = binary_dilation(copy, iterations=width) & measured & ~copy
+            if ring_c.sum() >= 10:
+                res_rc, noise_rc = held_out(ring_c | copy, ring_c)
+                ring_fill.append(float(np.mean(res_rc) - np.mean(noise_rc)))
+        if r2:
+            bins = np.searchsorted(edges, np.concatenate(dists))
+            res, noise = np.concatenate(r2), np.concatenate(s2)
+            for b in range(n_bins):
+                sel = bins == b
+                if sel.sum() >= 10:
+                    var[b] = max(float(np.mean(res[sel]) - np.mean(noise[sel])), 0.0)
+        # The hole's own border, hidden and filled from further out: error of the data the fill starts from
+        # (a biased ring around a specular spot, the plate's rim) that no copy elsewhere sees.
+        # Local: each hole pixel takes a Gaussian-weighted mean (scale: the window) of the border's excess.
+        # The copies' border error (a clean border filled from further out) is taken off.
+        ring = binary_dilation(comp, iterations=width) & measured
+        var_ring = np.zeros(int(comp.sum()))
+        if ring.sum() >= 10:
+            res_r, noise_r = held_out(ring, ring)
+            clean = float(np.mean(ring_fill)) if ring_fill else 0.0
+            excess_r = np.zeros(ring.shape)
+            excess_r[ring] = np.maximum(res_r - noise_r - clean, 0.0)
+            num = gaussian_filter(excess_r, window_px, mode="constant")
+            den = gaussian_filter(ring.astype(np.float64), window_px, mode="constant")
+            far = float(np.mean(excess_r[ring]))
+            var_ring = np.where(den[comp] > 1e-6, num[comp] / np.maximum(den[comp], 1e-6), far)
+        if np.isnan(var).all():
+            # No copy fits: the border's hold-out alone, at least ``fallback``.
+            out[comp] = np.maximum(np.sqrt(var_ring * area), fallback)
+            continue
+        # Bins without copy pixels take the nearest lower one (or the first filled one).
+        var = np.maximum.accumulate(np.where(np.isnan(var), -np.inf, var))
+        var = np.where(np.isfinite(var), var, var[np.isfinite(var)][0])
+        b_t = np.searchsorted(edges, dist_target[comp])
+        out[comp] = np.sqrt((var[b_t] + var_ring) * area)
+    return out
+
+
 def patch_light_paths(
     paths: Any,
     holes: NDArray[np.bool_],
@@ -360,6 +581,7 @@ def patch_light_paths(
     dip: Any = None,
     *,
     guide: F64 | None = None,
+    window_px: int | None = None,
 ) -> tuple[Any, NDArray[np.bool_]]:
     """Fill depth holes on the object in the domain of the smooth linear quantities.
 
@@ -370,8 +592,9 @@ def patch_light_paths(
     hull of the object's measured pixels are filled in ``E`` and, where decoding failed
     too (saturated IR), in each coordinate of every ``B_k``, with the
     ``glassgauge.patching`` method ``method``; then ``D = B1 . V1 + E``. A
-    filled pixel carries no measurement of its own: its path sigma is twice
-    the median of the measured pixels' (docs/pipeline.md).
+    filled pixel carries no measurement of its own: its path sigma is the
+    fill error that the same method makes on copies of the hole placed on
+    measured pixels (:func:`_fill_sigma`, docs/pipeline.md).
 
     Parameters
     ----------
@@ -385,6 +608,10 @@ def patch_light_paths(
         Parameters of the CNN methods.
     guide : ndarray, shape (H, W), optional
         IR image for guided methods.
+    window_px : int, optional
+        Width of the solver's averaging window (default ``SolverParams().window``):
+        a fill error is common to the whole window, so the filled pixels' path
+        variance is the fill variance times the window's pixel count.
 
     Returns
     -------
@@ -394,8 +621,10 @@ def patch_light_paths(
     from skimage.morphology import convex_hull_image
 
     from glassgauge.patching import patch_depth
-    from glassgauge.reconstruct import compute_light_paths
+    from glassgauge.reconstruct import SolverParams, compute_light_paths
 
+    if window_px is None:
+        window_px = SolverParams().window
     measured = np.asarray(paths.valid, dtype=bool)
     # Holes inside the convex hull of the object's measured pixels (a specular spot can touch its rim).
     target = np.asarray(convex_hull_image(measured), dtype=bool) & ~measured & holes
@@ -410,15 +639,17 @@ def patch_light_paths(
     unknown = ~measured[win]
     crop_guide = None if guide is None else guide[win]
 
-    def fill(values: F64) -> F64:
-        out = np.array(values, dtype=np.float64)
-        crop = np.where(unknown, np.nan, out[win])
+    def fill_crop(crop: F64, hide: NDArray[np.bool_]) -> F64:
+        crop = np.where(hide, np.nan, crop)
         # Depth fillers treat values <= 0 as holes: lift offsets and excess paths well above zero.
         lift = 1000.0 - float(np.nanmin(crop))
-        patched = np.asarray(
-            patch_depth(crop + lift, unknown, method=method, guide=crop_guide, params=dip), dtype=np.float64
+        return np.asarray(
+            patch_depth(crop + lift, hide, method=method, guide=crop_guide, params=dip), dtype=np.float64
         ) - lift
-        out[win] = np.where(target[win], patched, out[win])
+
+    def fill(values: F64) -> F64:
+        out = np.array(values, dtype=np.float64)
+        out[win] = np.where(target[win], fill_crop(out[win], unknown), out[win])
         return out
 
     rays = np.asarray(paths.rays)
@@ -432,7 +663,15 @@ def patch_light_paths(
     path = np.where(target, projection + excess, paths.path_mm)
     sigma_path = np.array(paths.sigma_path_mm, dtype=np.float64)
     good = measured & np.isfinite(sigma_path)
-    sigma_path[target] = 2.0 * float(np.median(sigma_path[good])) if good.any() else np.inf
+    floor = float(np.median(sigma_path[good])) if good.any() else np.inf
+    sigma_path[target] = floor
+    if np.isfinite(floor):
+        sigma_fill = _fill_sigma(
+            excess[win], np.where(good, sigma_path, 0.0)[win], measured[win], target[win], fill_crop, window_px,
+            fallback=2.0 * floor,
+        )
+        # Never below a measured pixel's median sigma.
+        sigma_path[win] = np.where(target[win], np.maximum(sigma_fill, floor), sigma_path[win])
     sigma_board = np.array(paths.sigma_board_mm, dtype=np.float64)
     for k in range(sigma_board.shape[0]):
         ok = measured & np.isfinite(sigma_board[k])

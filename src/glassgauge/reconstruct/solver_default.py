@@ -408,7 +408,7 @@ def _measured_sigma(
                     dnx = np.nan_to_num(dn2[pv, pu]) / raw_norm[..., None]
                     coef.append(sgn * w_ * (_dot(nx, dx) + _dot(x - hit, dnx)) / den)
             c = [ci[use] for ci in coef]
-            sd = [np.sqrt(np.nan_to_num(v_q[pv, pu][use])) for pv, pu in pos]
+            sd = [np.sqrt(np.maximum(np.nan_to_num(v_q[pv, pu][use]), 0.0)) for pv, pu in pos]
             total = sum(ci * ci * si * si for ci, si in zip(c, sd, strict=True))
             for (ia, ib), r in rho.items():
                 total = total + 2.0 * c[ia] * c[ib] * sd[ia] * sd[ib] * r
@@ -1029,7 +1029,7 @@ def solve_default(lp: LightPaths, n: float, n_group: float, params: SolverParams
     # Where the closed form has no root (strong deflection) its linearisation is
     # unavailable; the ToF term alone, sigma_D / (n_g - 1), stands in.
     sigma = np.where(
-        np.isfinite(sigma), sigma, np.sqrt(chi_d * var_d / np.maximum(count, 1.0)) / (n_group - 1.0)
+        np.isfinite(sigma), sigma, np.sqrt(np.clip(chi_d * var_d / np.maximum(count, 1.0), 0.0, None)) / (n_group - 1.0)
     )
 
     b1_s = p_s[..., None] * v1 + o_s
