@@ -704,7 +704,7 @@ def _upsample(s: F64, factor: float, shape: tuple[int, int]) -> F64:
     """Bilinear upsampling of a strided front-range map to ``shape`` (NaN-aware, in log)."""
     if factor == 1 and s.shape == shape:
         return s
-    ok = np.isfinite(s)
+    ok = np.isfinite(s) & (s > 0)  # a range <= 0 is unphysical: filled from its neighbours like a NaN
     logs = np.where(ok, np.log(np.where(ok, s, 1.0)), 0.0)
     if (~ok).any() and ok.any():
         _, (iy, ix) = ndimage.distance_transform_edt(~ok, return_indices=True)
