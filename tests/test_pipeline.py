@@ -24,9 +24,9 @@ SMALL_CAMERA = Intrinsics(width=128, height=106, fx=150.0, fy=150.0, cx=63.5, cy
 
 
 @cache
-def small_capture(noise: bool = True) -> CaptureSet:
+def small_capture(noise: bool = True, scene_name: str = "plate30") -> CaptureSet:
     scene = replace(
-        builtin_scene("plate30"),
+        builtin_scene(scene_name),
         sensor=SensorSpec(intrinsics=SMALL_CAMERA, supersample=1, lens_blur_sigma_px=0.5),
         board=BoardPatternSpec(bits_x=6, bits_y=6, phase_steps=4),
         n_frames=5,
@@ -196,13 +196,7 @@ def test_holes_across_a_step_are_not_filled():
 
 
 def test_wedge_holes_stay_unmeasured_with_a_fill():
-    scene = replace(
-        builtin_scene("wedge"),
-        sensor=SensorSpec(intrinsics=SMALL_CAMERA, supersample=1, lens_blur_sigma_px=0.5),
-        board=BoardPatternSpec(bits_x=6, bits_y=6, phase_steps=4),
-        n_frames=5,
-    ).with_options(noise=False)
-    capture = simulate_capture(scene, seed=3)
+    capture = small_capture(noise=False, scene_name="wedge")
     unpatched = measure(capture, MeasureParams(patcher="none"))
     patched = measure(capture, MeasureParams(patcher="fgs"))
     if "measured" not in unpatched.message:
