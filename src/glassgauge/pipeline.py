@@ -230,13 +230,14 @@ def measure(
     with timer.stage("patching"):
         filled = np.zeros(intr.shape, dtype=bool)
         unpatched = paths
+        guide_ir = _white_ir(capture, "object")
         dip: DipParams | None = None
         if params.patcher != "none":
             if params.patcher.startswith("cnn"):
                 dip = DipParams(seed=params.seed, progress=progress)
                 if params.cnn_steps is not None:
                     dip = replace(dip, steps=params.cnn_steps)
-            paths, filled = patch_light_paths(paths, holes, params.patcher, dip, guide=_white_ir(capture, "object"))
+            paths, filled = patch_light_paths(paths, holes, params.patcher, dip, guide=guide_ir)
     with timer.stage("reconstruct"):
         known_region = None
         if params.known_region is not None:
@@ -274,9 +275,7 @@ def measure(
             )
             if straddling.any():
                 # Nothing in the data says where a step's wall runs inside a hole: fill the others only.
-                paths, filled = patch_light_paths(
-                    unpatched, holes & ~straddling, params.patcher, dip, guide=_white_ir(capture, "object")
-                )
+                paths, filled = patch_light_paths(unpatched, holes & ~straddling, params.patcher, dip, guide=guide_ir)
                 rec = solve(paths)
                 fill_note = f"; {int(straddling.sum())} hole pixels left unmeasured: their holes cross a step"
     depth_after = np.asarray(path_to_zdepth(np.where(filled, paths.path_mm, path_holes), intr), dtype=np.float64)
@@ -511,14 +510,14 @@ def _fill_sigma(
     dist_target = distance_transform_edt(~measured)
     area = float(window_px**2)
     width = max(window_px // 2, 1)
-    averaged = (measured | target).astype(np.float64)
+    # Object pixels per solver window (the window means below average over them).
+    count = np.maximum(uniform_filter((measured | target).astype(np.float64), window_px) * area, 1.0)
 
     def held_out(hidden: NDArray[np.bool_], on: NDArray[np.bool_]) -> tuple[F64, F64]:
         """Squared window-mean residual of the fill of ``hidden`` and its noise part, on ``on``."""
         resid = np.where(on, fill_crop(excess, ~measured | hidden) - excess, 0.0)
         # Window means over the object, as the solver averages (the other pixels keep their data, residual 0):
         # the noise drops by the pixel count, the fill error does not.
-        count = np.maximum(uniform_filter(averaged, window_px) * area, 1.0)
         mean_r = uniform_filter(resid, window_px) * area / count
         mean_s2 = uniform_filter(np.where(on, sigma, 0.0) ** 2, window_px) * area / count**2
         return mean_r[on] ** 2, mean_s2[on]

@@ -73,6 +73,13 @@ def _unit(a: F64) -> F64:
         return a / np.linalg.norm(a, axis=-1, keepdims=True)
 
 
+def _perpendicular_basis(v: F64) -> tuple[F64, F64]:
+    """Two unit vectors perpendicular to the unit vector(s) ``v`` (shape (..., 3)) and to each other."""
+    ref = np.where(np.abs(v[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    e1 = _unit(np.cross(v, ref))
+    return e1, np.cross(v, e1)
+
+
 def fit_plane(points_mm: F64, *, rejections: int = 2) -> tuple[F64, float, float]:
     """Robust plane ``N . X = d`` through points (total least squares).
 
@@ -160,9 +167,7 @@ def closed_form_sigma(
 
     j_e = (thick(offset_mm, excess_mm + h) - thick(offset_mm, excess_mm - h)) / (2 * h)
     # Two unit vectors perpendicular to each ray span the offset's plane.
-    ref = np.where(np.abs(rays[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
-    e1 = _unit(np.cross(rays, ref))
-    e2 = np.cross(rays, e1)
+    e1, e2 = _perpendicular_basis(rays)
     grad_o = np.zeros_like(rays)
     for basis in (e1, e2):
         d = (thick(offset_mm + h * basis, excess_mm) - thick(offset_mm - h * basis, excess_mm)) / (2 * h)
@@ -340,10 +345,7 @@ def _measured_sigma(
             return _dot(a2 - a1, n2) / _dot(n1, n2)
 
     h = 1e-3
-    ref = np.array([1.0, 0.0, 0.0]) if abs(board_normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(board_normal, ref)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(board_normal, e1)
+    e1, e2 = _perpendicular_basis(np.asarray(board_normal, dtype=np.float64))
     # (perturbed inputs +, perturbed inputs -, variance of the datum, floor)
     channels: list[tuple[tuple[F64, F64, F64], tuple[F64, F64, F64], F64, float]] = [
         ((path_mm + h, board1_mm, board2), (path_mm - h, board1_mm, board2), var_path_mm2, 0.0)
