@@ -166,14 +166,14 @@ def figure(name, depth, holes, scored, truth, outputs, path):
     plt.close(fig)
 
 
-def _per_step(depth, holes, params, steps):
+def _per_step(depth, holes, params, steps, guide=None):
     """Seconds per Adam step of a full-frame fit (first step excluded as warm-up)."""
     from glassgauge.patching import patch_dip
 
     p = replace(params, steps=1, crop_margin_px=None, early_stopping=False)
-    patch_dip(depth, holes, params=p)
+    patch_dip(depth, holes, guide, params=p)
     t0 = time.perf_counter()
-    patch_dip(depth, holes, params=replace(p, steps=steps))
+    patch_dip(depth, holes, guide, params=replace(p, steps=steps))
     return (time.perf_counter() - t0) / steps
 
 
@@ -203,7 +203,7 @@ def timing(args, dip, rng) -> None:
             c0 = time.process_time()
             out, sec = run_method(m, sim_depth, sim_holes, sim_ir, {m: (key, replace(params, fit_scale=scale))})
             record(f"{m} fit_scale {scale}, steps <= {params.steps}", sec, out, cpu=time.process_time() - c0)
-    depth, truth, _ = synthetic_case("plate", shape, rng)
+    depth, truth, ir = synthetic_case("plate", shape, rng)
     holes = added_mask("blobs", truth, np.ones(shape, bool), rng)
     depth[holes] = np.nan
     base = dip["cnn"][1]
@@ -212,8 +212,9 @@ def timing(args, dip, rng) -> None:
         ("full frame fp32", replace(base, autocast_bf16=False, channels_last=False)),
         ("full frame channels-last", replace(base, autocast_bf16=False, channels_last=True)),
         ("full frame bf16 autocast + channels-last", replace(base, autocast_bf16=True, channels_last=True)),
+        ("full frame guided decoder, bf16 + channels-last", replace(base, use_guide=True, guide_decoder=True)),
     ):
-        sec = _per_step(depth, holes, p, n)
+        sec = _per_step(depth, holes, p, n, guide=ir)
         record(f"{name}: s/step", sec, steps_timed=n, estimated_3000_steps_s=3000 * sec)
     # Warm start: fit one crop, then the same crop of a new noise realisation from its weights.
     ys, xs = np.nonzero(holes)
@@ -374,7 +375,17 @@ def write_tables(results: dict, methods: list[str], out: Path) -> str:
             )
             + " |"
         )
-    text = "Hole RMSE (mm)\n\n" + "\n".join(lines + ratio_lines) + "\n"
+    seed_lines = []
+    for name, res in results.items():
+        for m in cnns:
+            per = res["methods"].get(m, {}).get("rmse_per_seed_mm")
+            if per:
+                seed_lines.append(
+                    f"| {name} | {m} | " + " / ".join(f"{v:.2f}" for v in per) + f" | {np.mean(per):.2f} |"
+                )
+    if seed_lines:
+        seed_lines = ["", "| case | method | hole RMSE per seed (mm) | mean |", "|---|---|---|---|", *seed_lines]
+    text = "Hole RMSE (mm)\n\n" + "\n".join(lines + ratio_lines + seed_lines) + "\n"
     (out / "results.md").write_text(text)
     return text
 
@@ -389,11 +400,16 @@ def main() -> None:
     ap.add_argument("--es-patience", type=int, default=300, help="ES-WMV patience of the CNN (steps)")
     ap.add_argument("--fp32", action="store_true", help="CNN in fp32 instead of bf16 autocast + channels-last")
     ap.add_argument("--cnn-seeds", type=int, default=1, help="CNN fits per case with seeds seed..seed+k-1 (mean RMSE)")
-    ap.add_argument("--methods", default=",".join((*ALL_CLASSICAL, "cnn", "cnn_ir")))
+    ap.add_argument("--methods", default=",".join((*ALL_CLASSICAL, "cnn", "cnn_ir", "cnn_guided")))
+    ap.add_argument(
+        "--only", default="", help="comma-separated case names to run (all cases are still built, same masks)"
+    )
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--synthetic-downsample", type=int, default=2, help="synthetic map size factor")
-    ap.add_argument("--merge", default="", help="comma-separated result dirs to merge into one table")
+    ap.add_argument(
+        "--merge", default="", help="comma-separated result dirs to merge into one table (later ones win per method)"
+    )
     ap.add_argument("--thickness", action="store_true", help="only the thickness-after-patching run")
     ap.add_argument("--thickness-scene", default="plate30")
     ap.add_argument("--thickness-frames", type=int, default=3)
@@ -414,10 +430,12 @@ def main() -> None:
         channels_last=not args.fp32,
     )
     # label -> (patching.METHODS key, parameters): the paper's network, the same with the IR image as an
-    # extra input channel, and the hybrid on a smoothed biharmonic fill.
+    # extra input channel, with the IR image also fed to every decoder level, and the hybrid on a
+    # smoothed biharmonic fill.
     dip = {
         "cnn": ("cnn", base),
         "cnn_ir": ("cnn", replace(base, use_guide=True)),
+        "cnn_guided": ("cnn_guided", base),
         "cnn_hybrid": ("cnn_hybrid", replace(base, base="biharmonic", base_sigma_px=2.0)),
     }
     methods = [m for m in args.methods.split(",") if m]
@@ -429,9 +447,11 @@ def main() -> None:
         thickness(args, dip)
         return
     if args.merge:
+        # Later directories override earlier ones method by method (e.g. a rerun of one method).
         merged: dict = {}
         for d in args.merge.split(","):
-            merged.update(json.loads((Path(d) / "results.json").read_text())["results"])
+            for case, res in json.loads((Path(d) / "results.json").read_text())["results"].items():
+                merged.setdefault(case, {**res, "methods": {}})["methods"].update(res["methods"])
         (args.out / "results_merged.json").write_text(json.dumps(merged, indent=2))
         print(write_tables(merged, methods, args.out))
         return
@@ -460,8 +480,14 @@ def main() -> None:
             d[add] = np.nan
             cases.append((f"synth_{surface}_{kind}", d, add, add, truth, ir))
 
+    only = {c for c in args.only.split(",") if c}
+    unknown = only - {c[0] for c in cases}
+    if unknown:
+        ap.error(f"--only: unknown cases {sorted(unknown)}")
     results = {}
     for name, d, holes, scored, truth, ir in cases:
+        if only and name not in only:
+            continue
         outputs, results[name] = (
             {},
             {"hole_fraction": float(holes.mean()), "shape": list(d.shape), "methods": {}},

@@ -5,6 +5,7 @@ import pytest
 
 from glassgauge.errors import GlassgaugeError
 from glassgauge.patching import METHODS, DipParams, detect_holes, patch_depth
+from glassgauge.patching.classical import normalize_guide
 
 CLASSICAL = [m for m in METHODS if not m.startswith("cnn")]
 # Fillers whose estimate is a convex combination of known depths (no overshoot).
@@ -172,6 +173,40 @@ def test_joint_bilateral_follows_the_guide_edge():
         for m in ("gaussian", "joint_bilateral")
     }
     assert err["joint_bilateral"] < 0.2 * err["gaussian"]
+
+
+def test_guide_scaling_ignores_the_glare_in_the_holes():
+    # A saturated spot (2 % of the image) inside a hole would set the 99th percentile.
+    y, x = _grid()
+    guide = np.where(x < 40, 1000.0, 850.0)
+    spot = (y - 20) ** 2 + (x - 20) ** 2 < 36
+    holes = (y - 20) ** 2 + (x - 20) ** 2 < 81
+    guide[spot] = 65535.0
+    plain = normalize_guide(guide, guide.shape)
+    assert np.ptp(plain[~holes]) < 0.01  # the edge is squeezed into 0.2 % of the range
+    scaled = normalize_guide(guide, guide.shape, holes)
+    assert np.ptp(scaled[~holes]) > 0.9 and scaled.max() <= 1.0
+    # Inside the hole the spot took the surrounding guide's value (the bright side, x < 40).
+    np.testing.assert_allclose(scaled[spot], 1.0, atol=0.02)
+    # No glare: the same scaling as without holes.
+    np.testing.assert_array_equal(
+        normalize_guide(np.where(spot, 1000.0, guide), guide.shape, holes),
+        normalize_guide(np.where(spot, 1000.0, guide), guide.shape),
+    )
+
+
+def test_fgs_keeps_the_guide_edge_beside_a_saturated_spot():
+    y, x = _grid()
+    truth = np.where(x < 40, 700.0, 715.0).astype(np.float32)
+    guide = np.where(x < 40, 1000.0, 850.0)
+    holes = (np.abs(x - 40) < 6) & (np.abs(y - 32) < 10)
+    spot = (y - 20) ** 2 + (x - 20) ** 2 < 36
+    guide[spot] = 65535.0
+    holes |= (y - 20) ** 2 + (x - 20) ** 2 < 81
+    d = np.where(holes, np.nan, truth).astype(np.float32)
+    edge = (np.abs(x - 40) < 6) & (np.abs(y - 32) < 10)
+    out = patch_depth(d, holes, method="fgs", guide=guide)
+    assert np.sqrt(np.mean((out[edge] - truth[edge]) ** 2)) < 1.0
 
 
 def test_even_median_window_anchor():

@@ -48,9 +48,13 @@ def test_paper_network_size_and_shape():
     assert float(out.min()) >= 0.0 and float(out.max()) <= 1.0
 
 
+def _leaves(module):
+    return [m for m in module.modules() if not list(m.children())]
+
+
 def test_every_convolution_followed_by_batchnorm_and_leaky_relu():
     net = DipNet(2, (4, 8), 5, 3, sigmoid=True)
-    layers = list(net.body)
+    layers = _leaves(net.encoder) + _leaves(net.decoder)
     convs = [i for i, m in enumerate(layers) if isinstance(m, torch.nn.Conv2d)]
     head = list(net.out)
     assert isinstance(head[0], torch.nn.Conv2d) and head[0].kernel_size == (1, 1)
@@ -62,6 +66,35 @@ def test_every_convolution_followed_by_batchnorm_and_leaky_relu():
     strided = [layers[i].stride for i in convs if layers[i].stride == (2, 2)]
     assert len(strided) == 2
     assert sum(isinstance(m, torch.nn.Upsample) and m.mode == "nearest" for m in layers) == 2
+
+
+def test_guided_decoder_takes_the_guide_at_every_level():
+    net = DipNet(2, (4, 8, 8), 5, 3, sigmoid=True, guide_channels=1)
+    first_convs = [level[2] for level in net.decoder]  # upsample, pad, conv, ...
+    assert [c.in_channels for c in first_convs] == [8 + 1, 8 + 1, 8 + 1]
+    x, g = torch.zeros(1, 2, 64, 64), torch.rand(1, 1, 64, 64)
+    net.eval()
+    with torch.no_grad():
+        a, b = net(x, g), net(x, 1.0 - g)
+    assert a.shape == (1, 1, 64, 64)
+    assert float((a - b).abs().max()) > 0  # the output depends on the guide
+    with pytest.raises(GlassgaugeError, match="guide"):
+        net(x)
+
+
+def test_guided_method_follows_a_guide_edge_and_needs_the_guide():
+    # A step whose wall inside the hole is visible only in the guide.
+    y, x = np.mgrid[0:H, 0:W]
+    truth = np.where(x < 20, 800.0, 830.0).astype(np.float32)
+    guide = np.where(x < 20, 1000.0, 600.0).astype(np.float32)
+    holes = (y > 8) & (y < 24) & (x > 12) & (x < 28)
+    d = np.where(holes, np.nan, truth).astype(np.float32)
+    out = patch_depth(d, holes, method="cnn_guided", guide=guide, params=DipParams(**{**TINY, "steps": 150}))
+    assert np.array_equal(out[~holes], d[~holes])
+    left, right = holes & (x < 18), holes & (x > 22)
+    assert float(np.median(out[right]) - np.median(out[left])) > 15.0
+    with pytest.raises(GlassgaugeError, match="guide"):
+        patch_depth(d, holes, method="cnn_guided", params=DipParams(**TINY))
 
 
 def test_patch_keeps_valid_pixels_and_fills_holes():
@@ -145,7 +178,10 @@ def test_callback_sees_the_output_at_the_requested_steps():
     target = np.where(holes, 0.0, (d - 690.0) / 40.0)
     seen = []
     res = fit_dip(
-        target, ~holes, params=DipParams(**TINY), callback=lambda k, loss, out: seen.append((k, loss, out.shape)),
+        target,
+        ~holes,
+        params=DipParams(**TINY),
+        callback=lambda k, loss, out: seen.append((k, loss, out.shape)),
         callback_every=10,
     )
     assert [k for k, _, _ in seen] == [0, 10, 20, 29]

@@ -203,3 +203,17 @@ def test_wedge_holes_stay_unmeasured_with_a_fill():
         pytest.skip("the small wedge was solved with the parallel model")
     assert "holes left unmeasured" in patched.message
     np.testing.assert_array_equal(patched.valid, unpatched.valid)
+
+
+def test_light_paths_reuse_given_decodes_and_check_their_count():
+    from glassgauge.patterns import decode_board
+    from glassgauge.reconstruct import light_paths_from_capture
+
+    capture = small_capture()
+    decodes = [decode_board(pos.object.ir, capture.board) for pos in capture.positions]
+    own = light_paths_from_capture(capture)
+    given = light_paths_from_capture(capture, object_decoded=decodes)
+    np.testing.assert_array_equal(own.valid, given.valid)
+    np.testing.assert_array_equal(own.board_mm, given.board_mm)
+    with pytest.raises(GlassgaugeError, match="object_decoded"):
+        light_paths_from_capture(capture, object_decoded=decodes[:1])

@@ -225,8 +225,11 @@ def measure(
         holes = _find_holes(capture, depth_before)
         path_holes = np.where(holes, np.nan, path_mm)
     with timer.stage("light_paths"):
-        paths = light_paths_from_capture(capture, object_path_mm=path_holes, object_sigma_mm=sigma_mm)
-        decoded = decode_board(first.object.ir, capture.board)
+        object_decoded = [decode_board(pos.object.ir, capture.board) for pos in capture.positions]
+        paths = light_paths_from_capture(
+            capture, object_path_mm=path_holes, object_sigma_mm=sigma_mm, object_decoded=object_decoded
+        )
+        decoded = object_decoded[0]
     with timer.stage("patching"):
         filled = np.zeros(intr.shape, dtype=bool)
         unpatched = paths

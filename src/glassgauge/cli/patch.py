@@ -40,7 +40,7 @@ def register(subparsers: Any) -> None:
         type=Path,
         default=None,
         metavar="IR.tiff",
-        help="IR amplitude image of the same size (joint_bilateral needs it)",
+        help="IR amplitude image of the same size (joint_bilateral and cnn_guided need it; fgs uses it)",
     )
     p.add_argument(
         "--depth-scale-mm",

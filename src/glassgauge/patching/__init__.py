@@ -10,6 +10,10 @@ with one of the methods in :data:`METHODS`:
     OpenCV and scikit-image inpainting and the fast global smoother.
 ``cnn``
     The paper's untrained encoder-decoder (Deep Image Prior, ``dip.py``).
+``cnn_guided``
+    The same network with the IR amplitude image as an input channel and fed,
+    average-pooled, to every decoder level (``use_guide=True``,
+    ``guide_decoder=True``); needs ``guide``.
 ``cnn_hybrid``
     The same network fed with the biharmonic fill, fitting a correction to the
     smoothed fill (``base="biharmonic"``, ``base_sigma_px=2`` unless ``params``
@@ -73,33 +77,39 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-def _cnn(
-    depth_mm: ArrayLike,
-    holes: ArrayLike,
-    guide: ArrayLike | None = None,
-    *,
-    params: DipParams | None = None,
-    init_state: dict[str, Any] | None = None,
-) -> NDArray[np.float32]:
-    """The CNN patcher, :func:`glassgauge.patching.dip.patch_dip`."""
-    from glassgauge.patching.dip import patch_dip
+def _cnn_method(adjust: Callable[[DipParams, ArrayLike | None], DipParams], doc: str) -> Filler:
+    """A CNN filler: :func:`glassgauge.patching.dip.patch_dip` with ``adjust(params, guide)``."""
 
-    return patch_dip(depth_mm, holes, guide, params=params, init_state=init_state)
+    def fill(
+        depth_mm: ArrayLike,
+        holes: ArrayLike,
+        guide: ArrayLike | None = None,
+        *,
+        params: DipParams | None = None,
+        init_state: dict[str, Any] | None = None,
+    ) -> NDArray[np.float32]:
+        from glassgauge.patching.dip import patch_dip
+
+        p = adjust(DipParams() if params is None else params, guide)
+        return patch_dip(depth_mm, holes, guide, params=p, init_state=init_state)
+
+    fill.__doc__ = doc
+    return fill
 
 
-def _cnn_hybrid(
-    depth_mm: ArrayLike,
-    holes: ArrayLike,
-    guide: ArrayLike | None = None,
-    *,
-    params: DipParams | None = None,
-    init_state: dict[str, Any] | None = None,
-) -> NDArray[np.float32]:
-    """The CNN correcting a smoothed biharmonic fill, unless ``params.base`` names another."""
-    p = DipParams() if params is None else params
-    if p.base is None:
-        p = replace(p, base="biharmonic", base_sigma_px=2.0)
-    return _cnn(depth_mm, holes, guide, params=p, init_state=init_state)
+def _guided(p: DipParams, guide: ArrayLike | None) -> DipParams:
+    if guide is None:
+        raise GlassgaugeError("guide: the guided CNN needs the IR amplitude image as guide")
+    return replace(p, use_guide=True, guide_decoder=True)
+
+
+def _hybrid(p: DipParams, guide: ArrayLike | None) -> DipParams:
+    return p if p.base is not None else replace(p, base="biharmonic", base_sigma_px=2.0)
+
+
+_cnn = _cnn_method(lambda p, g: p, "The CNN patcher, :func:`glassgauge.patching.dip.patch_dip`.")
+_cnn_guided = _cnn_method(_guided, "The CNN with the IR guide at its input and at every decoder level.")
+_cnn_hybrid = _cnn_method(_hybrid, "The CNN correcting a smoothed biharmonic fill (or ``params.base``).")
 
 
 #: Hole fillers by name, each ``(depth_mm, holes, guide=None, **params) -> (H, W) float32``.
@@ -113,6 +123,7 @@ METHODS: dict[str, Filler] = {
     "biharmonic": fill_biharmonic,
     "fgs": fill_fgs,
     "cnn": _cnn,
+    "cnn_guided": _cnn_guided,
     "cnn_hybrid": _cnn_hybrid,
 }
 
@@ -153,7 +164,7 @@ def patch_depth(
     """
     if method not in METHODS:
         raise GlassgaugeError(f"method: expected one of {sorted(METHODS)}, got {method!r}")
-    if method in ("cnn", "cnn_hybrid"):
+    if method.startswith("cnn"):
         if params is not None and not isinstance(params, DipParams):
             raise GlassgaugeError(f"params: method {method!r} expects DipParams, got {type(params).__name__}")
         return METHODS[method](depth_mm, holes, guide, params=params)

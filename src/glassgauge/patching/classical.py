@@ -32,6 +32,7 @@ from collections.abc import Callable
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy import ndimage
 from skimage.restoration import inpaint_biharmonic
 
 from glassgauge.errors import GlassgaugeError
@@ -84,8 +85,17 @@ def effective_holes(depth: F32, holes: ArrayLike) -> BoolArr:
     return np.asarray(eff, dtype=bool)
 
 
-def normalize_guide(guide: ArrayLike, shape: tuple[int, int]) -> F32:
+def normalize_guide(guide: ArrayLike, shape: tuple[int, int], holes: ArrayLike | None = None) -> F32:
     """Scale a guide image (e.g. the IR amplitude) to [0, 1] by its 1-99 % percentiles.
+
+    With ``holes``, the glare inside them is filled first: hole pixels brighter than
+    1.05 x the brightest valid pixel (or not finite), grown by 2 px inside the holes,
+    are saturated or specular returns. Their brightness made the hole and says
+    nothing of the geometry under it, and a saturated spot of over 1 % of the image
+    would set the upper percentile and squeeze every other pixel into a few
+    per cent of the range (on the simulated plate30 frame: into [0, 0.09]). They
+    take the normalised-Gaussian fill of the guide (:func:`fill_gaussian`, a convex
+    mean, no overshoot).
 
     Parameters
     ----------
@@ -93,6 +103,8 @@ def normalize_guide(guide: ArrayLike, shape: tuple[int, int]) -> F32:
         Guide image in any units; non-finite values are set to the median.
     shape : (int, int)
         Expected shape ``(H, W)``.
+    holes : array_like of bool, shape (H, W), optional
+        Hole mask of the depth map the guide serves.
 
     Returns
     -------
@@ -104,10 +116,29 @@ def normalize_guide(guide: ArrayLike, shape: tuple[int, int]) -> F32:
     finite = np.isfinite(g)
     if not finite.any():
         raise GlassgaugeError("guide: no finite value")
+    if holes is not None:
+        g = _fill_glare(g, finite, np.asarray(holes, dtype=bool))
+        finite = np.isfinite(g)
     g = np.where(finite, g, np.median(g[finite]))
     lo, hi = np.percentile(g, [1.0, 99.0])
     scale = hi - lo if hi > lo else 1.0
     return np.clip((g - lo) / scale, 0.0, 1.0).astype(np.float32)
+
+
+def _fill_glare(g: F64, finite: BoolArr, hole: BoolArr, margin_px: int = 2) -> F64:
+    """``g`` with the glare inside ``hole`` filled (see :func:`normalize_guide`)."""
+    if hole.shape != g.shape:
+        raise GlassgaugeError(f"holes: expected shape {g.shape}, got {hole.shape}")
+    known = finite & ~hole
+    if not known.any():
+        return g
+    glare = hole & ~(np.where(finite, g, np.inf) <= 1.05 * float(g[known].max()))
+    if not glare.any():
+        return g
+    glare = ndimage.binary_dilation(glare, iterations=margin_px) & hole
+    # The fillers take values <= 0 for holes: shift the guide above zero for the fill.
+    shift = 1.0 - float(g[finite & ~glare].min())
+    return fill_gaussian(np.where(glare, np.nan, g + shift), glare).astype(np.float64) - shift
 
 
 def _setup(depth_mm: ArrayLike, holes: ArrayLike) -> tuple[F32, BoolArr]:
@@ -388,7 +419,7 @@ def fill_joint_bilateral(
     depth, hole = _setup(depth_mm, holes)
     if guide is None:
         raise GlassgaugeError("guide: the joint bilateral filler needs the IR amplitude image as guide")
-    gimg = normalize_guide(guide, depth.shape)
+    gimg = normalize_guide(guide, depth.shape, hole)
     if not hole.any():
         return depth.copy()
 
@@ -525,7 +556,7 @@ def fill_fgs(
     sc = _positive_float(sigma_color, "sigma_color")
     mw = _positive_float(min_weight, "min_weight")
     depth, hole = _setup(depth_mm, holes)
-    gimg = None if guide is None else normalize_guide(guide, depth.shape)
+    gimg = None if guide is None else normalize_guide(guide, depth.shape, hole)
     if not hole.any():
         return depth.copy()
     if gimg is None:

@@ -20,6 +20,14 @@ reflection padding, no skip connections, a final 1 x 1 convolution. The input
 classical fill as extra channels); DIP's input perturbation
 ``z + N(0, sigma_z^2)`` is drawn afresh each step.
 
+Guided decoder (``guide_decoder=True``, the ``cnn_guided`` method): the IR
+amplitude image ``g``, scaled to [0, 1], is also concatenated, average-pooled
+to each level's size, to the input of every decoder level (in the manner of
+Uezato et al., "Guided Deep Decoder", ECCV 2020). Through the input alone the
+guide must pass the 64x bottleneck and its edges are lost; at the decoder
+levels a depth step can follow the guide's edge inside a hole. The loss and
+the rest of the network are unchanged.
+
 Depth normalisation: ``x0 = 0.1 + 0.8 (d - d_lo) / (d_hi - d_lo)`` over the
 valid pixels of the fitted region, so the sigmoid output (paper mode) can
 reach every value; the output maps back to mm by the inverse.
@@ -41,7 +49,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, cast
 
 import cv2
 import numpy as np
@@ -115,11 +123,15 @@ class DipNet(nn.Module):
         Encoder and decoder kernel sizes.
     sigmoid : bool
         Apply a sigmoid to the output (paper mode) or not (hybrid mode).
+    guide_channels : int
+        Channels of a guide image concatenated, average-pooled to each level's
+        size, to the input of every decoder level (guided decoder); 0 is the
+        paper's network.
 
     Notes
     -----
-    Input ``(N, in_channels, H, W)`` with ``H, W`` multiples of ``2^len(widths)``;
-    output ``(N, 1, H, W)``.
+    Input ``(N, in_channels, H, W)`` with ``H, W`` multiples of ``2^len(widths)``,
+    guide ``(N, guide_channels, H, W)``; output ``(N, 1, H, W)``.
     """
 
     def __init__(
@@ -129,6 +141,7 @@ class DipNet(nn.Module):
         kernel_down: int,
         kernel_up: int,
         sigmoid: bool,
+        guide_channels: int = 0,
     ) -> None:
         super().__init__()
         layers: list[nn.Module] = []
@@ -136,19 +149,33 @@ class DipNet(nn.Module):
         for w in widths:
             layers += _conv(cin, w, kernel_down, stride=2) + _conv(w, w, kernel_down)
             cin = w
+        self.encoder = nn.Sequential(*layers)
+        self.guide_channels = guide_channels
+        levels: list[nn.Module] = []
         for w in reversed(widths):
-            layers += [nn.Upsample(scale_factor=2, mode="nearest")]
-            layers += _conv(cin, w, kernel_up) + _conv(w, w, 1)
+            up = nn.Upsample(scale_factor=2, mode="nearest")
+            levels.append(nn.Sequential(up, *_conv(cin + guide_channels, w, kernel_up), *_conv(w, w, 1)))
             cin = w
-        self.body = nn.Sequential(*layers)
+        self.decoder = nn.ModuleList(levels)
         head: list[nn.Module] = [nn.Conv2d(cin, 1, 1)]
         if sigmoid:
             head += [nn.Sigmoid()]
         self.out = nn.Sequential(*head)
 
-    def features(self, x: torch.Tensor) -> torch.Tensor:
+    def features(self, x: torch.Tensor, guide: torch.Tensor | None = None) -> torch.Tensor:
         """Last hidden feature map, shape (N, widths[0], H, W)."""
-        feat: torch.Tensor = self.body(x)
+        if self.guide_channels and (guide is None or guide.shape[1] != self.guide_channels):
+            raise GlassgaugeError(f"guide: expected {self.guide_channels} channels for the guided decoder")
+        feat: torch.Tensor = self.encoder(x)
+        n = len(self.decoder)
+        for i, module in enumerate(self.decoder):
+            level = cast(nn.Sequential, module)
+            feat = level[0](feat)
+            if self.guide_channels and guide is not None:
+                factor = 2 ** (n - 1 - i)
+                g = guide if factor == 1 else nn.functional.avg_pool2d(guide, factor)
+                feat = torch.cat([feat, g.to(feat.dtype)], dim=1)
+            feat = level[1:](feat)
         return feat
 
     def head(self, feat: torch.Tensor) -> torch.Tensor:
@@ -156,9 +183,9 @@ class DipNet(nn.Module):
         out: torch.Tensor = self.out(feat)
         return out
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Map the input code to one output channel of the same size."""
-        return self.head(self.features(x))
+    def forward(self, x: torch.Tensor, guide: torch.Tensor | None = None) -> torch.Tensor:
+        """Map the input code (and guide) to one output channel of the same size."""
+        return self.head(self.features(x, guide))
 
 
 def _resolve_device(name: str) -> torch.device:
@@ -181,6 +208,7 @@ def fit_dip(
     params: DipParams,
     extra_inputs: ArrayLike | None = None,
     base: ArrayLike | None = None,
+    guide: ArrayLike | None = None,
     init_state: dict[str, torch.Tensor] | None = None,
     callback: Callable[[int, float, NDArray[np.float32]], None] | None = None,
     callback_every: int = 50,
@@ -201,6 +229,8 @@ def fit_dip(
         Input channels added to the meshgrid (IR guide, base fill), each about [0, 1].
     base : array_like, shape (h, w), optional
         Hybrid mode: the output is ``base + f_theta(z)`` without sigmoid.
+    guide : array_like, shape (h, w), optional
+        Guide image (about [0, 1]) fed to every decoder level (guided decoder).
     init_state : dict, optional
         Weights to start from (warm start from a previous frame of the same size).
     callback : callable, optional
@@ -244,12 +274,25 @@ def fit_dip(
     mp = np.pad(m, pads, mode="constant")
     hybrid = base is not None
     basep = None if base is None else np.pad(np.asarray(base, dtype=np.float32), pads, mode=mode)
+    guidep = None
+    if guide is not None:
+        g = np.asarray(guide, dtype=np.float32)
+        if g.shape != (h, w):
+            raise GlassgaugeError(f"guide: expected shape ({h}, {w}), got {g.shape}")
+        guidep = np.pad(g, pads, mode=mode)
 
     device = _resolve_device(params.device)
     fmt = torch.channels_last if params.channels_last else torch.contiguous_format
     with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
         torch.manual_seed(params.seed)
-        net = DipNet(z_np.shape[0], params.widths, params.kernel_down, params.kernel_up, sigmoid=not hybrid)
+        net = DipNet(
+            z_np.shape[0],
+            params.widths,
+            params.kernel_down,
+            params.kernel_up,
+            sigmoid=not hybrid,
+            guide_channels=0 if guidep is None else 1,
+        )
     if init_state is not None:
         net.load_state_dict(init_state)
     net = net.to(device)
@@ -262,6 +305,7 @@ def fit_dip(
     msk = torch.from_numpy(mp.astype(np.float32))[None, None].to(device)
     n_valid = msk.sum()
     base_t = None if basep is None else torch.from_numpy(basep)[None, None].to(device)
+    guide_t = None if guidep is None else torch.from_numpy(guidep)[None, None].to(device).contiguous(memory_format=fmt)
     hole_sel = torch.from_numpy(~mp)[None, None].to(device)
     opt = torch.optim.Adam(net.parameters(), lr=params.lr)
 
@@ -286,7 +330,7 @@ def fit_dip(
                 noise = torch.randn(z.shape, generator=gen, device=device)
                 zin = z + params.input_noise_std * noise.contiguous(memory_format=fmt)
             with autocast:
-                feat = net.features(zin)
+                feat = net.features(zin, guide_t)
             # The 1 x 1 output head runs in fp32: bf16's 8-bit mantissa would quantise the depth.
             out = net.head(feat.float())
             if base_t is not None:
@@ -441,7 +485,8 @@ def patch_dip(
     hole = effective_holes(depth, holes)
     if not hole.any():
         return depth.copy()
-    gimg = normalize_guide(guide, depth.shape) if (guide is not None and p.use_guide) else None
+    wants_guide = p.use_guide or p.guide_decoder
+    gimg = normalize_guide(guide, depth.shape, hole) if (guide is not None and wants_guide) else None
     base_full: NDArray[np.float64] | None = None
     if p.base is not None:
         from glassgauge.patching import METHODS  # the registry imports this module
@@ -468,8 +513,9 @@ def patch_dip(
         f = p.fit_scale
         target, fit_known = _coarsen(np.where(known, norm(sub), 0.0), known, f)
         extra = []
-        if gimg is not None:
-            extra.append(_coarsen(gimg[rs, cs], np.ones_like(known), f)[0])
+        gsub = None if gimg is None else _coarsen(gimg[rs, cs], np.ones_like(known), f)[0]
+        if gsub is not None and p.use_guide:
+            extra.append(gsub)
         base = None
         if base_full is not None:
             base = _coarsen(norm(base_full[rs, cs]), np.ones_like(known), f)[0]
@@ -480,6 +526,7 @@ def patch_dip(
             params=p,
             extra_inputs=np.stack(extra) if extra else None,
             base=base,
+            guide=gsub if p.guide_decoder else None,
             init_state=init_state,
         )
         fitted = res.output.astype(np.float64)

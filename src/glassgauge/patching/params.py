@@ -33,6 +33,10 @@ class DipParams:
         ``sigma_z`` of the per-step input perturbation (DIP: 0.03).
     use_guide : bool
         Add the IR guide (scaled to [0, 1]) as an input channel when one is given.
+    guide_decoder : bool
+        Also feed the IR guide, average-pooled to each level's size, to every
+        decoder level (a guided decoder: the guide's edges reach the output
+        without passing the bottleneck).
     base : str or None
         Name of a classical filler (``"biharmonic"``, ``"telea"``...) for the
         hybrid mode; ``None`` is the paper's plain network.
@@ -73,6 +77,7 @@ class DipParams:
     kernel_up: int = 3
     input_noise_std: float = 0.03
     use_guide: bool = False
+    guide_decoder: bool = False
     base: str | None = None
     base_sigma_px: float = 0.0
     crop_margin_px: int | None = 32

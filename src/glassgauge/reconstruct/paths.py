@@ -17,6 +17,7 @@ belongs), ``L = D - t``.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -436,6 +437,7 @@ def light_paths_from_capture(
     object_mask: ArrayLike | None = None,
     mount_mask: ArrayLike | None = None,
     min_excess_mm: float = 1.0,
+    object_decoded: Sequence[Any] | None = None,
 ) -> LightPaths:
     """Light paths of a :class:`glassgauge.capture.CaptureSet`.
 
@@ -463,6 +465,10 @@ def light_paths_from_capture(
         :func:`detect_mount` from the position-1 depth, else None.
     min_excess_mm : float
         Smallest excess path that marks a pixel as seen through the object, mm.
+    object_decoded : sequence of BoardDecode, optional
+        The object condition's decoded board coordinates, one per position
+        (``patterns.decode_board``), when the caller has them already; decoded
+        here otherwise.
 
     Returns
     -------
@@ -477,6 +483,10 @@ def light_paths_from_capture(
         raise GlassgaugeError(
             f"capture.positions: expected at least 2 board positions, got {len(positions)}"
         )
+    if object_decoded is not None and len(object_decoded) != len(positions):
+        raise GlassgaugeError(
+            f"object_decoded: expected one decode per position ({len(positions)}), got {len(object_decoded)}"
+        )
     sensor = capture.sensor
     rays = pixel_rays(sensor.intrinsics)
     boards, sig_boards, decoded = [], [], []
@@ -485,7 +495,7 @@ def light_paths_from_capture(
     for k, pos in enumerate(positions):
         ref_path, _, _ = depth_stack_to_path(pos.reference.depth_mm, sensor)
         calib = calibrate_board(ref_path, rays, decode_board(pos.reference.ir, capture.board))
-        obj_dec = decode_board(pos.object.ir, capture.board)
+        obj_dec = decode_board(pos.object.ir, capture.board) if object_decoded is None else object_decoded[k]
         pts = np.asarray(board_points(calib, obj_dec), dtype=np.float64)
         ok = np.isfinite(pts).all(axis=-1)
         boards.append(pts)
