@@ -127,9 +127,9 @@ METHODS: dict[str, Filler] = {
     "cnn_hybrid": _cnn_hybrid,
 }
 
-#: Default of :func:`patch_depth` and ``glassgauge patch``: the best classical fill of the depth-domain
-#: benchmark at 10 ms per frame (bench/bench_patching.py; docs/patching.md). The CNN is better on most
-#: cases at 100 s per frame; the pipeline's own default is ``pipeline.DEFAULT_PATCHER``.
+#: Default of :func:`patch_depth` and ``glassgauge patch``: the most robust fill of the depth-domain
+#: benchmark (1.55 x the best of each case in geometric mean; the CNNs 3.4-5.0) at 10-30 ms per frame
+#: (bench/bench_patching.py; docs/patching.md); the pipeline's own default is ``pipeline.DEFAULT_PATCHER``.
 DEFAULT_METHOD = "fgs"
 
 
