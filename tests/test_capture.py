@@ -16,7 +16,6 @@ import tifffile
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from glassgauge import capture as capture_mod
 from glassgauge.camera import Intrinsics, pixel_rays
 from glassgauge.capture import (
     FORMAT_VERSION,
@@ -30,6 +29,7 @@ from glassgauge.capture import (
     read_capture,
     write_capture,
 )
+from glassgauge.capture import write as capture_write
 from glassgauge.errors import CaptureFormatError, GlassgaugeError
 from glassgauge.patterns import BoardPatternSpec
 
@@ -549,7 +549,7 @@ def test_failed_write_keeps_old_capture(tmp_path: Path, monkeypatch: pytest.Monk
     old = make_capture(7)
     write_capture(old, tmp_path / "c")
     calls = {"n": 0}
-    real = capture_mod._write_bytes
+    real = capture_write._write_bytes
 
     def flaky(path: Path, payload: bytes) -> None:
         calls["n"] += 1
@@ -557,7 +557,7 @@ def test_failed_write_keeps_old_capture(tmp_path: Path, monkeypatch: pytest.Monk
             raise OSError("disk full")
         real(path, payload)
 
-    monkeypatch.setattr(capture_mod, "_write_bytes", flaky)
+    monkeypatch.setattr(capture_write, "_write_bytes", flaky)
     with pytest.raises(CaptureFormatError, match="disk full") as info:
         write_capture(make_capture(8), tmp_path / "c", overwrite=True)
     assert info.value.path == tmp_path / "c"

@@ -20,11 +20,14 @@ iterations is off by about 0.06 px at the Kinect v2 corners.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from glassgauge import validation as check
+from glassgauge._types import JSONDict
 from glassgauge.errors import GlassgaugeError
 
 __all__ = [
@@ -46,11 +49,6 @@ F64 = NDArray[np.float64]
 
 #: Focal length per image size, px/px, of a field of view of 170 to 1 degrees.
 _FOCAL_PER_SIZE = (0.5 / np.tan(np.radians(85.0)), 0.5 / np.tan(np.radians(0.5)))
-
-
-def _is_real(value: object) -> bool:
-    # np.isfinite raises TypeError on strings and None: reject those first.
-    return not isinstance(value, bool) and isinstance(value, int | float | np.integer | np.floating)
 
 
 @dataclass(frozen=True)
@@ -79,27 +77,19 @@ class Intrinsics:
 
     def __post_init__(self) -> None:
         for name in ("width", "height"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
-                raise GlassgaugeError(f"Intrinsics.{name}: expected a positive integer, got {value!r}")
+            size = check.integer_in_range(getattr(self, name), f"Intrinsics.{name}", 1, expected="a positive integer")
+            object.__setattr__(self, name, size)
         for name in ("fx", "fy"):
-            value = getattr(self, name)
-            if not _is_real(value) or not np.isfinite(value) or value <= 0:
-                raise GlassgaugeError(
-                    f"Intrinsics.{name}: expected a finite positive focal length, got {value!r}"
-                )
-        for name in ("cx", "cy"):
-            value = getattr(self, name)
-            if not _is_real(value) or not np.isfinite(value):
-                raise GlassgaugeError(f"Intrinsics.{name}: expected a finite value, got {value!r}")
-        try:
-            dist = tuple(float(d) for d in self.dist)
-        except (TypeError, ValueError):
-            dist = ()
-        if len(dist) != 5 or not all(np.isfinite(dist)):
-            raise GlassgaugeError(
-                f"Intrinsics.dist: expected 5 finite values (k1, k2, p1, p2, k3), got {self.dist!r}"
+            focal = check.positive_number(
+                getattr(self, name), f"Intrinsics.{name}", expected="a finite positive focal length"
             )
+            object.__setattr__(self, name, focal)
+        for name in ("cx", "cy"):
+            centre = check.finite_number(getattr(self, name), f"Intrinsics.{name}", expected="a finite value")
+            object.__setattr__(self, name, centre)
+        dist = check.float_tuple(
+            self.dist, "Intrinsics.dist", length=5, expected="5 finite values (k1, k2, p1, p2, k3)"
+        )
         object.__setattr__(self, "dist", dist)
         self._check_plausible()
 
@@ -156,7 +146,7 @@ class Intrinsics:
         """Distortion vector of shape ``(5,)`` for OpenCV."""
         return np.asarray(self.dist, dtype=np.float64)
 
-    def to_dict(self) -> dict[str, object]:
+    def to_dict(self) -> JSONDict:
         """Plain-JSON form, the inverse of :meth:`from_dict`."""
         k1, k2, p1, p2, k3 = self.dist
         return {
@@ -174,30 +164,32 @@ class Intrinsics:
         }
 
     @classmethod
-    def from_dict(cls, data: dict[str, object]) -> Intrinsics:
-        """Build from the mapping written by :meth:`to_dict`."""
+    def from_dict(cls, data: Mapping[str, object]) -> Intrinsics:
+        """Build from the mapping written by :meth:`to_dict` (the distortion keys may be left out)."""
+        sizes = {
+            key: check.integer_in_range(data.get(key), f"intrinsics.{key}", numpy=False, expected="an integer")
+            for key in ("width", "height")
+        }
+        num = {
+            key: check.finite_number(data.get(key, default), f"intrinsics.{key}", expected="a number")
+            for key, default in _INTRINSICS_NUMBERS.items()
+        }
+        dist = (num["k1"], num["k2"], num["p1"], num["p2"], num["k3"])
+        return cls(sizes["width"], sizes["height"], num["fx"], num["fy"], num["cx"], num["cy"], dist)
 
-        def num(key: str) -> float:
-            value = data.get(key, 0.0 if key in ("k1", "k2", "p1", "p2", "k3") else None)
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise GlassgaugeError(f"intrinsics.{key}: expected a number, got {value!r}")
-            return float(value)
 
-        def integer(key: str) -> int:
-            value = data.get(key)
-            if isinstance(value, bool) or not isinstance(value, int):
-                raise GlassgaugeError(f"intrinsics.{key}: expected an integer, got {value!r}")
-            return value
-
-        return cls(
-            width=integer("width"),
-            height=integer("height"),
-            fx=num("fx"),
-            fy=num("fy"),
-            cx=num("cx"),
-            cy=num("cy"),
-            dist=(num("k1"), num("k2"), num("p1"), num("p2"), num("k3")),
-        )
+#: Number fields of :meth:`Intrinsics.from_dict` and their defaults (None: required).
+_INTRINSICS_NUMBERS: dict[str, float | None] = {
+    "fx": None,
+    "fy": None,
+    "cx": None,
+    "cy": None,
+    "k1": 0.0,
+    "k2": 0.0,
+    "p1": 0.0,
+    "p2": 0.0,
+    "k3": 0.0,
+}
 
 
 #: Kinect v2 depth camera, the defaults of docs/physics.md section 2.
