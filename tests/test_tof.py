@@ -1,4 +1,4 @@
-"""Tests of the CW-ToF sensor model: round trips, unwrapping, noise, validity."""
+"""Tests of the ToF sensor model (tof, and the simulator's simulate.sensor): round trips, unwrapping, noise."""
 
 import itertools
 import math
@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy import stats
 
 from glassgauge.errors import GlassgaugeError
+from glassgauge.simulate.sensor import _standard_normal, add_raw_noise, raw_expectation, raw_noise_sigma, simulate_raw
 from glassgauge.tof import (
     INVALID_FLYING,
     INVALID_LOW_AMPLITUDE,
@@ -20,7 +22,6 @@ from glassgauge.tof import (
     SPEED_OF_LIGHT_MM_S,
     ToFFrame,
     ToFProfile,
-    add_raw_noise,
     decode_ir,
     decode_raw,
     distance_sigma_mm,
@@ -28,10 +29,7 @@ from glassgauge.tof import (
     filter_flying_pixels,
     phase_sigma_rad,
     phase_to_distance,
-    raw_expectation,
-    raw_noise_sigma,
     reason_names,
-    simulate_raw,
     unwrap_phases,
 )
 
@@ -505,10 +503,6 @@ def test_expectation_is_linear_in_the_returns():
 
 
 def test_box_muller_draws_are_standard_normal():
-    from scipy import stats
-
-    from glassgauge.tof import _standard_normal
-
     z = _standard_normal(np.random.default_rng(11), (3, 3, 101, 67))
     assert z.dtype == np.float32 and z.shape == (3, 3, 101, 67)
     flat = z.astype(np.float64).ravel()

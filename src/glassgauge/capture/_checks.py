@@ -5,9 +5,9 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Mapping
-from typing import Any
 
 from glassgauge import validation as check
+from glassgauge._types import JSONDict
 from glassgauge.validation import ParameterError
 
 __all__ = ["NAME_RE", "NOMINAL_RANGE_MM", "check_json", "check_nominal"]
@@ -34,7 +34,7 @@ def check_nominal(metadata: Mapping[str, object]) -> None:
     )
 
 
-def check_json(value: object, name: str) -> dict[str, Any]:
+def check_json(value: object, name: str) -> JSONDict:
     """A copy of ``value`` proven to be a JSON object without NaN (it round-trips through JSON)."""
     if not isinstance(value, Mapping):
         raise ParameterError(name, f"expected a dict, got {type(value).__name__}")
@@ -42,4 +42,5 @@ def check_json(value: object, name: str) -> dict[str, Any]:
         text = json.dumps(value, allow_nan=False)
     except (TypeError, ValueError, RecursionError) as exc:
         raise ParameterError(name, f"expected a JSON-serialisable dict without NaN ({exc})") from exc
-    return dict(json.loads(text))
+    out: JSONDict = json.loads(text)
+    return out

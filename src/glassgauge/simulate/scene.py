@@ -343,7 +343,7 @@ class NoiseSpec:
     Parameters
     ----------
     enabled : bool
-        Shot and read noise of :func:`glassgauge.tof.simulate_raw` (False:
+        Shot and read noise of :func:`glassgauge.simulate.sensor.simulate_raw` (False:
         noise-free frames, for closed-form checks).
     ambient_offset : float
         Unsuppressed ambient light, raw units (``ToFProfile.ambient_offset``).

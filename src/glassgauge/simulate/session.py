@@ -25,10 +25,10 @@ object: the object in its mount in front of the board) the simulator
 4. applies a Gaussian lens blur of ``lens_blur_sigma_px`` to each kind's
    amplitude and amplitude-weighted distance (a blur of the returned light);
 5. computes the noise-free raw samples of the returns once per condition and
-   pattern (:func:`glassgauge.tof.raw_expectation`, 3 frequencies x 3 phases;
+   pattern (:func:`glassgauge.simulate.sensor.raw_expectation`, 3 frequencies x 3 phases;
    the pattern-independent returns once per condition) and draws the shot and
-   read noise and saturation per frame (:func:`glassgauge.tof.add_raw_noise`,
-   the statistics of :func:`glassgauge.tof.simulate_raw`); decodes each of
+   read noise and saturation per frame (:func:`glassgauge.simulate.sensor.add_raw_noise`,
+   the statistics of :func:`glassgauge.simulate.sensor.simulate_raw`); decodes each of
    ``n_frames`` depth frames with the board showing ``scene.depth_pattern``
    (:func:`glassgauge.tof.decode_raw`: unwrapping, fusion, validity; then the
    driver's flying-pixel and edge filters, :func:`glassgauge.tof.filter_flying_pixels`)
@@ -72,6 +72,7 @@ from glassgauge.errors import GlassgaugeError
 from glassgauge.patterns import OUTSIDE_VALUE, board_reflectance
 from glassgauge.simulate.objects import MountPanel
 from glassgauge.simulate.scene import BoardPlacement, Scene
+from glassgauge.simulate.sensor import add_raw_noise, raw_expectation, raw_noise_sigma
 from glassgauge.simulate.sensor_errors import apply_recording_errors, effective_multipath_gain, recording_times_s
 from glassgauge.simulate.trace import TraceResult, trace_through_object
 
@@ -444,7 +445,7 @@ _RAY_GRID_MARGIN = 6
 
 
 class _Returns:
-    """Per-pixel merged returns of one condition, ready for ``tof.raw_expectation``.
+    """Per-pixel merged returns of one condition, ready for ``sensor.raw_expectation``.
 
     The returns that do not depend on the board's pattern (mount, background,
     specular) are merged and blurred once, and so are their raw samples
@@ -545,7 +546,7 @@ class _Returns:
         return np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
 
     def expectation(self, pattern: str, profile: tof.ToFProfile) -> F32:
-        """Noise-free raw samples ``(F, K, H, W)`` under ``pattern`` (``tof.raw_expectation``).
+        """Noise-free raw samples ``(F, K, H, W)`` under ``pattern`` (``sensor.raw_expectation``).
 
         The samples are linear in the returns: those of the pattern-independent
         returns (with the ambient offset) are computed once and the board's added.
@@ -554,14 +555,14 @@ class _Returns:
             pairs = self.static or [(np.zeros(self.hw), np.zeros(self.hw))]
             dist = np.stack([p[0] for p in pairs])
             amp = np.stack([p[1] for p in pairs])
-            self._static_raw[profile] = tof.raw_expectation(dist, amp, profile)
+            self._static_raw[profile] = raw_expectation(dist, amp, profile)
         static = self._static_raw[profile]
         pairs = self._board_pairs(pattern)
         if not pairs:
             return static.copy()
         dist = np.stack([p[0] for p in pairs])
         amp = np.stack([p[1] for p in pairs])
-        board = tof.raw_expectation(dist, amp, profile, ambient=False)
+        board = raw_expectation(dist, amp, profile, ambient=False)
         board += static
         return board
 
@@ -600,8 +601,8 @@ def _frames(
     """``count`` decoded depth frames of the noise-free samples ``mean`` (:meth:`_Returns.expectation`).
 
     The scene is static: the noise level is computed once and each frame draws
-    only its noise (:func:`tof.add_raw_noise`), the same statistics as a
-    :func:`tof.simulate_raw` per frame. Each frame is decoded and
+    only its noise (:func:`glassgauge.simulate.sensor.add_raw_noise`), the same statistics as a
+    :func:`glassgauge.simulate.sensor.simulate_raw` per frame. Each frame is decoded and
     flying-pixel filtered (:func:`tof.filter_flying_pixels`) as the driver does.
     """
 
@@ -615,15 +616,15 @@ def _frames(
         for _ in range(count):
             yield frame
         return
-    sigma = tof.raw_noise_sigma(mean, profile)
+    sigma = raw_noise_sigma(mean, profile)
     for _ in range(count):
-        yield decode(tof.add_raw_noise(mean, profile, rng, sigma=sigma))
+        yield decode(add_raw_noise(mean, profile, rng, sigma=sigma))
 
 
 def _ir_image(mean: F32, profile: tof.ToFProfile, rng: np.random.Generator, noise: bool) -> F32:
     """One IR image of the noise-free samples ``mean``: amplitudes only (:func:`tof.decode_ir`)."""
     if noise:
-        raw = tof.add_raw_noise(mean, profile, rng)
+        raw = add_raw_noise(mean, profile, rng)
     else:
         sat = np.float32(profile.saturation_level)
         raw = np.clip(mean, -sat, sat, out=mean)
