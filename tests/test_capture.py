@@ -826,3 +826,40 @@ def test_ir_saturation_is_optional_and_checked(cap_dir: Path) -> None:
     save_manifest(cap_dir, data)
     with pytest.raises(CaptureFormatError, match="ir_saturation"):
         read_capture(cap_dir)
+
+
+def test_sensor_and_material_round_trip_through_their_dicts() -> None:
+    sensor = SensorInfo(INTR, name="azure_kinect", depth_convention="path", depth_scale_mm=1.0,
+                        baseline_corrected=False, valid_range_mm=(250, 5460), wavelength_nm=850, ir_saturation=1.0)
+    again = SensorInfo.from_dict(json.loads(json.dumps(sensor.to_dict())), INTR)
+    assert again == sensor and again.valid_range_mm == (250.0, 5460.0)
+    for material in (Material(1.5098, 1.5249, "n-bk7"), Material(n_group=1.5), Material()):
+        assert Material.from_dict(json.loads(json.dumps(material.to_dict()))) == material
+    assert Material.from_dict({"n": 1.49}).group_index == 1.49
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "expected"),
+    [
+        ("depth_convention", "range", "expected one of 'z', 'path', got 'range'"),
+        ("depth_scale_mm", 0, "expected a finite positive number, got 0"),
+        ("emitter_baseline_mm", None, "expected a finite number of mm, got None"),
+        ("baseline_corrected", 1, "expected true or false, got 1"),
+        ("valid_range_mm", [500.0], "expected [min, max] with 0 <= min < max (mm), got [500.0]"),
+        ("valid_range_mm", [4500.0, 500.0], "expected [min, max] with 0 <= min < max (mm), got [4500.0, 500.0]"),
+        ("wavelength_nm", 10_000, "expected an emitter wavelength in 300-2000 nm or null, got 10000"),
+        ("ir_saturation", -1.0, "expected a finite positive IR level or null, got -1.0"),
+        ("name", "", "expected a non-empty string, got ''"),
+    ],
+)
+def test_sensor_from_dict_names_the_field(field: str, value: object, expected: str) -> None:
+    data = {**SensorInfo(INTR).to_dict(), field: value}
+    with pytest.raises(GlassgaugeError) as info:
+        SensorInfo.from_dict(data, INTR)
+    assert str(info.value) == f"sensor.{field}: {expected}"
+
+
+def test_reader_budget_must_be_a_positive_number(cap_dir: Path) -> None:
+    for bad in (0, -5, "80M", True):
+        with pytest.raises(GlassgaugeError, match="max_pixels: expected a finite positive number"):
+            read_capture(cap_dir, max_pixels=bad)  # type: ignore[arg-type]

@@ -32,6 +32,7 @@ from glassgauge.tof import (
     reason_names,
     unwrap_phases,
 )
+from glassgauge.validation import ParameterError
 
 KINECT = KINECT_V2_TOF
 FREQS = np.asarray(KINECT.freqs_hz)
@@ -428,8 +429,32 @@ def test_nonfinite_raw_is_flagged_without_warnings():
     ],
 )
 def test_bad_profile_raises(kwargs):
-    with pytest.raises(GlassgaugeError, match="ToFProfile"):
+    with pytest.raises(ParameterError, match="ToFProfile") as info:
         ToFProfile(**kwargs)
+    # The message names the first field given, the one at fault.
+    assert info.value.field == f"ToFProfile.{next(iter(kwargs))}"
+    assert info.value.expected.startswith("expected ")
+
+
+def test_profile_coerces_and_normalises():
+    prof = ToFProfile(freqs_hz=[80e6, 16e6, 120e6], fusion_weights=np.array([2, 0, 2]), flying_pixel_filter=np.bool_(0))
+    assert prof.freqs_hz == (80e6, 16e6, 120e6) and all(type(f) is float for f in prof.freqs_hz)
+    assert prof.fusion_weights == (0.5, 0.0, 0.5)
+    assert prof.flying_pixel_filter is False
+    assert prof.wrap_ratios == (10, 2, 15)
+    with pytest.raises(ParameterError, match=r"ToFProfile\.wavelength_nm: expected a near-infrared emitter wavelength"):
+        ToFProfile(wavelength_nm=250.0)
+    assert ToFProfile(electrons_per_unit=math.inf).electrons_per_unit == math.inf
+
+
+def test_raw_samples_checks_against_the_profile():
+    raw = np.zeros((3, 3, 2, 2), dtype=np.float64)
+    out = KINECT.raw_samples(raw)
+    assert out.dtype == np.float32 and out.shape == raw.shape
+    with pytest.raises(ParameterError, match=r"raw_mean: expected shape \(F, K, H, W\) with F = 3 frequencies"):
+        KINECT.raw_samples(np.zeros((3, 2, 2, 2)), "raw_mean")
+    with pytest.raises(ParameterError, match="numeric array, got dtype <U1"):
+        KINECT.raw_samples(np.full((3, 3, 1, 1), "a"))
 
 
 def test_bad_inputs_raise():

@@ -75,6 +75,16 @@ def _fail(name: str, expected: str, value: object) -> ParameterError:
     return ParameterError(name, f"expected {expected}, got {value!r}")
 
 
+def _as_float(value: object) -> float | None:
+    """``float(value)`` for a real number, None for anything else (bools, and integers beyond the float range)."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | float | np.integer | np.floating):
+        return None
+    try:
+        return float(value)
+    except OverflowError:
+        return None
+
+
 def is_real(value: object) -> bool:
     """True for an ``int`` or ``float`` (NumPy scalars included), False for ``bool`` and anything else."""
     return not isinstance(value, bool | np.bool_) and isinstance(value, _REAL_TYPES)
@@ -82,12 +92,8 @@ def is_real(value: object) -> bool:
 
 def is_finite_real(value: object) -> bool:
     """:func:`is_real` and finite; integers beyond the float range are not."""
-    if not is_real(value):
-        return False
-    try:
-        return math.isfinite(float(value))  # type: ignore[arg-type]
-    except OverflowError:
-        return False
+    v = _as_float(value)
+    return v is not None and math.isfinite(v)
 
 
 def finite_number(value: object, name: str, *, expected: str = "a finite number") -> float:
@@ -111,9 +117,10 @@ def finite_number(value: object, name: str, *, expected: str = "a finite number"
     ParameterError
         ``value`` is not a real number (``bool`` is not), or not finite.
     """
-    if not is_finite_real(value):
+    v = _as_float(value)
+    if v is None or not math.isfinite(v):
         raise _fail(name, expected, value)
-    return float(value)  # type: ignore[arg-type]
+    return v
 
 
 def positive_number(
@@ -146,14 +153,10 @@ def positive_number(
     """
     if expected is None:
         expected = f"a finite {'non-negative' if allow_zero else 'positive'} number"
-    if not is_real(value):
+    v = _as_float(value)
+    if v is None or not (math.isfinite(v) or (allow_inf and v == math.inf)):
         raise _fail(name, expected, value)
-    try:
-        v = float(value)  # type: ignore[arg-type]
-    except OverflowError:
-        raise _fail(name, expected, value) from None
-    finite = math.isfinite(v) or (allow_inf and v == math.inf)
-    if not finite or not (v >= 0 if allow_zero else v > 0):
+    if not (v >= 0 if allow_zero else v > 0):
         raise _fail(name, expected, value)
     return v
 
@@ -181,9 +184,10 @@ def number_in_range(
     """
     if expected is None:
         expected = f"a number in {lo:g}..{hi:g}"
-    if not is_finite_real(value) or not lo <= float(value) <= hi:  # type: ignore[arg-type]
+    v = _as_float(value)
+    if v is None or not lo <= v <= hi:
         raise _fail(name, expected, value)
-    return float(value)  # type: ignore[arg-type]
+    return v
 
 
 def integer_in_range(
@@ -264,9 +268,11 @@ def float_tuple(
         items = value
     else:
         raise _fail(name, expected, value)
-    if not all(is_finite_real(v) for v in items) or (length is not None and len(items) != length):
+    floats = [_as_float(v) for v in items]
+    out = tuple(v for v in floats if v is not None and math.isfinite(v))
+    if len(out) != len(floats) or (length is not None and len(out) != length):
         raise _fail(name, expected, value)
-    return tuple(float(v) for v in items)  # type: ignore[arg-type]
+    return out
 
 
 def boolean(value: object, name: str, *, expected: str = "True or False") -> bool:

@@ -67,8 +67,8 @@ def _check_freqs(value: object) -> tuple[tuple[float, ...], tuple[int, ...]]:
     if max(ratios) > _MAX_WRAP_RATIO:
         raise ParameterError(
             name,
-            f"frequency ratios {ratios} to the common base {base} Hz exceed {_MAX_WRAP_RATIO}; "
-            "choose frequencies with a larger common divisor",
+            f"expected frequency ratios of at most {_MAX_WRAP_RATIO} to their common base, got {ratios} "
+            f"to {base} Hz; choose frequencies with a larger common divisor",
         )
     if len(freqs) > 3:
         # The closest-vector search of unwrap_phases is exact for up to 3 frequencies.
