@@ -280,14 +280,14 @@ def test_multipath_phase_shift_closed_form(downsampled_scene):
 def test_cropped_lens_blur_equals_full_blur():
     from scipy import ndimage
 
-    from glassgauge.simulate.session import _lens_blur
+    from glassgauge.simulate.returns import lens_blur
 
     rng = np.random.default_rng(0)
     a = np.zeros((40, 50))
     a[3:12, 30:50] = rng.random((9, 20))
     a[0, 31] = 2.0
     ad = a * 900.0
-    got_a, got_ad = _lens_blur(a, ad, 0.6)
+    got_a, got_ad = lens_blur(a, ad, 0.6)
     np.testing.assert_array_equal(got_a, ndimage.gaussian_filter(a, 0.6, mode="nearest", truncate=4.0))
     np.testing.assert_array_equal(got_ad, ndimage.gaussian_filter(ad, 0.6, mode="nearest", truncate=4.0))
 
@@ -328,10 +328,10 @@ def test_driver_filters_remove_flying_pixels_only_where_returns_mix(downsampled_
 
 def test_interpolated_sub_pixel_rays_match_exact_undistortion():
     from glassgauge.camera import KINECT_V2
-    from glassgauge.simulate.session import _sub_pixel_rays
+    from glassgauge.simulate.subrays import sub_pixel_rays
 
     intr = replace(KINECT_V2, width=128, height=106, fx=91.4, fy=91.4, cx=64.3, cy=52.6)
-    rays = _sub_pixel_rays(intr, 3)
+    rays = sub_pixel_rays(intr, 3)
     off = np.array([-1 / 3, 0.0, 1 / 3])
     du, dv = np.meshgrid(off, off, indexing="xy")
     v, u = np.mgrid[0:106, 0:128].astype(np.float64)
@@ -342,7 +342,7 @@ def test_interpolated_sub_pixel_rays_match_exact_undistortion():
     assert np.linalg.norm(rays - exact, axis=-1).max() < 1.5e-4 / 91.4
     np.testing.assert_allclose(np.linalg.norm(rays, axis=-1), 1.0, atol=1e-12)
     centre = pixels_to_rays(np.stack([u, v], axis=-1), intr).reshape(-1, 3)
-    np.testing.assert_array_equal(_sub_pixel_rays(intr, 1)[:, 0], centre)
+    np.testing.assert_array_equal(sub_pixel_rays(intr, 1)[:, 0], centre)
 
 
 def test_markers_are_seen_directly_and_masked(downsampled_scene):

@@ -231,11 +231,11 @@ def test_bad_inputs():
 @pytest.mark.parametrize("name", ["plate30", "curved", "cylinder", "step", "wedge"])
 def test_culled_trace_equals_full_trace(name):
     from glassgauge.simulate import builtin_scene
-    from glassgauge.simulate.session import _trace_object
+    from glassgauge.simulate.subrays import _trace_object
 
     scene = builtin_scene(name).with_options(downsample=8)
     rays = pixel_rays(scene.sensor.camera).reshape(-1, 3)
-    culled = _trace_object(scene, rays)
+    culled = _trace_object(scene, scene.object, rays)
     full = trace_through_object(
         np.zeros(3), rays, scene.object, scene.material.n, mount_panels=scene.mount.panels(scene.object)
     )

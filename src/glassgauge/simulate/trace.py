@@ -22,14 +22,17 @@ in-glass length) is the caller's business.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from glassgauge.errors import GlassgaugeError
-from glassgauge.simulate.objects import GlassObject, MarkerSpec, MountPanel
+from glassgauge.simulate.body import GlassBody, MountPanel
+from glassgauge.simulate.mount import MarkerSpec
+from glassgauge.simulate.objects import GlassObject
 
 __all__ = ["TraceResult", "fresnel_reflectance", "refract", "trace_through_object"]
 
@@ -214,8 +217,62 @@ def trace_through_object(
     body = obj.body()
     o = pose.to_local(o_c)
     d = pose.dirs_to_local(d_c)
-    shape = o.shape[:-1]
+    hit = _first_hit(o, d, body, mount_panels, markers)
+    way = _through_glass(d, body, hit, n, mount_panels)
+    missed = ~hit.entered & ~hit.mount & ~way.edge & ~hit.marker
 
+    def cam_points(mask: B, p: F64) -> F64:
+        return np.where(mask[..., None], pose.to_camera(np.where(mask[..., None], p, 0.0)), np.nan)
+
+    def cam_dirs(mask: B, v: F64) -> F64:
+        return np.where(mask[..., None], pose.dirs_to_camera(np.where(mask[..., None], v, 0.0)), np.nan)
+
+    leaves, reached, entered = way.leaves, way.reached, hit.entered
+    exit_o = np.where(leaves[..., None], cam_points(leaves, way.a2), np.where(missed[..., None], o_c, np.nan))
+    exit_d = np.where(leaves[..., None], cam_dirs(leaves, way.d_out), np.where(missed[..., None], d_c, np.nan))
+    mount_p, mount_n = _opaque_hits(o, d, body, hit, cam_points, cam_dirs)
+    transmission = np.where(leaves, (1.0 - way.r1) * (1.0 - way.r2), np.where(missed, 1.0, 0.0))
+    return TraceResult(
+        entered=entered,
+        transmitted=leaves,
+        tir=way.tir,
+        edge=way.edge,
+        mount=hit.mount,
+        missed=missed,
+        front_mm=cam_points(entered, hit.a1),
+        back_mm=cam_points(reached, way.a2),
+        front_normal=cam_dirs(entered, way.n1),
+        back_normal=cam_dirs(reached, way.n2),
+        inner_dir=cam_dirs(entered, way.d_in),
+        glass_length_mm=np.where(reached, way.t_back, np.nan),
+        exit_origin_mm=exit_o,
+        exit_dir=exit_d,
+        mount_point_mm=mount_p,
+        mount_normal=mount_n,
+        transmission=transmission,
+        reflectance_front=np.where(entered, way.r1, np.nan),
+        reflectance_back=np.where(reached, way.r2, np.nan),
+        cos_front=np.where(entered, way.cos1, np.nan),
+        cos_back=np.where(reached, way.cos2, np.nan),
+        marker=hit.marker,
+    )
+
+
+class _FirstHit(NamedTuple):
+    """What each local ray meets first: the glass's front (``entered``), a side wall, the mount or a marker."""
+
+    entered: B
+    side_edge: B
+    mount: B
+    marker: B
+    a1: F64
+    t_mount: F64
+    mount_sign: F64
+
+
+def _first_hit(
+    o: F64, d: F64, body: GlassBody, mount_panels: Sequence[MountPanel], markers: MarkerSpec | None
+) -> _FirstHit:
     t_front = body.front.intersect(o, d)
     a1 = o + t_front[..., None] * d
     front_inside = np.isfinite(t_front) & body.outline.contains(a1)
@@ -228,12 +285,34 @@ def trace_through_object(
 
     t_mount, mount_sign = _nearest_panel(mount_panels, o, d)
     mount = np.isfinite(t_mount) & (t_mount < t_glass)
-    marker = np.zeros(shape, dtype=bool)
+    marker = np.zeros(o.shape[:-1], dtype=bool)
     if markers is not None and markers.enabled:
         marker = front_inside & ~mount & markers.contains(a1)
     entered = front_inside & ~mount & ~marker
-    edge = side_entry & ~mount
+    return _FirstHit(entered, side_entry & ~mount, mount, marker, a1, t_mount, mount_sign)
 
+
+class _GlassWay(NamedTuple):
+    """The way of the entered rays through the glass (local frame); ``edge`` also holds the side entries."""
+
+    n1: F64
+    d_in: F64
+    cos1: F64
+    r1: F64
+    t_back: F64
+    a2: F64
+    reached: B
+    n2: F64
+    d_out: F64
+    tir: B
+    cos2: F64
+    r2: F64
+    leaves: B
+    edge: B
+
+
+def _through_glass(d: F64, body: GlassBody, hit: _FirstHit, n: float, mount_panels: Sequence[MountPanel]) -> _GlassWay:
+    entered, a1 = hit.entered, hit.a1
     n1 = body.front.normal(np.where(entered[..., None], a1, 0.0))
     d_in, _, cos1, cos1_t = refract(d, n1, 1.0 / n)
     r1 = fresnel_reflectance(cos1, cos1_t, 1.0, n)
@@ -244,7 +323,7 @@ def trace_through_object(
     reached = entered & np.isfinite(t_back) & body.outline.contains(a2)
     if body.walls is not None:
         reached &= ~body.walls.crosses_wall(a1_safe, a2)
-    edge |= entered & ~reached
+    edge = hit.side_edge | (entered & ~reached)
 
     n2 = body.back.normal(np.where(reached[..., None], a2, 0.0))
     d_out, tir2, cos2, cos2_t = refract(d_in_safe, n2, n)
@@ -260,52 +339,26 @@ def trace_through_object(
         blocked = leaves & np.isfinite(t_block)
         edge |= blocked
         leaves &= ~blocked
-    missed = ~entered & ~mount & ~edge & ~marker
+    return _GlassWay(n1, d_in_safe, cos1, r1, t_back, a2, reached, n2, d_out, tir, cos2, r2, leaves, edge)
 
-    def cam_points(mask: B, p: F64) -> F64:
-        return np.where(mask[..., None], pose.to_camera(np.where(mask[..., None], p, 0.0)), np.nan)
 
-    def cam_dirs(mask: B, v: F64) -> F64:
-        return np.where(mask[..., None], pose.dirs_to_camera(np.where(mask[..., None], v, 0.0)), np.nan)
-
-    exit_o = np.where(leaves[..., None], cam_points(leaves, a2), np.where(missed[..., None], o_c, np.nan))
-    exit_d = np.where(leaves[..., None], cam_dirs(leaves, d_out), np.where(missed[..., None], d_c, np.nan))
-    mount_n_local = np.zeros((*shape, 3))
-    mount_n_local[..., 2] = mount_sign
-    if marker.any():
-        # A marker's hit is the front-surface point, its normal the front normal turned towards the camera.
-        opaque = mount | marker
-        hit = np.where(marker[..., None], a1, o + np.where(mount, t_mount, 0.0)[..., None] * d)
-        n_front = body.front.normal(np.where(marker[..., None], a1, 0.0))
-        mount_n_local = np.where(marker[..., None], -n_front, mount_n_local)
-        mount_p = cam_points(opaque, hit)
-        mount_n = cam_dirs(opaque, mount_n_local)
-    else:
-        mount_p = cam_points(mount, o + np.where(mount, t_mount, 0.0)[..., None] * d)
-        mount_n = cam_dirs(mount, mount_n_local)
-    transmission = np.where(leaves, (1.0 - r1) * (1.0 - r2), np.where(missed, 1.0, 0.0))
-    length = np.where(reached, t_back, np.nan)
-    return TraceResult(
-        entered=entered,
-        transmitted=leaves,
-        tir=tir,
-        edge=edge,
-        mount=mount,
-        missed=missed,
-        front_mm=cam_points(entered, a1),
-        back_mm=cam_points(reached, a2),
-        front_normal=cam_dirs(entered, n1),
-        back_normal=cam_dirs(reached, n2),
-        inner_dir=cam_dirs(entered, d_in_safe),
-        glass_length_mm=length,
-        exit_origin_mm=exit_o,
-        exit_dir=exit_d,
-        mount_point_mm=mount_p,
-        mount_normal=mount_n,
-        transmission=transmission,
-        reflectance_front=np.where(entered, r1, np.nan),
-        reflectance_back=np.where(reached, r2, np.nan),
-        cos_front=np.where(entered, cos1, np.nan),
-        cos_back=np.where(reached, cos2, np.nan),
-        marker=marker,
-    )
+def _opaque_hits(
+    o: F64,
+    d: F64,
+    body: GlassBody,
+    hit: _FirstHit,
+    cam_points: Callable[[B, F64], F64],
+    cam_dirs: Callable[[B, F64], F64],
+) -> tuple[F64, F64]:
+    """Camera-frame points and camera-facing normals of the mount and marker hits (NaN elsewhere)."""
+    mount, marker, a1, t_mount = hit.mount, hit.marker, hit.a1, hit.t_mount
+    mount_n_local = np.zeros((*o.shape[:-1], 3))
+    mount_n_local[..., 2] = hit.mount_sign
+    if not marker.any():
+        return cam_points(mount, o + np.where(mount, t_mount, 0.0)[..., None] * d), cam_dirs(mount, mount_n_local)
+    # A marker's hit is the front-surface point, its normal the front normal turned towards the camera.
+    opaque = mount | marker
+    point = np.where(marker[..., None], a1, o + np.where(mount, t_mount, 0.0)[..., None] * d)
+    n_front = body.front.normal(np.where(marker[..., None], a1, 0.0))
+    mount_n_local = np.where(marker[..., None], -n_front, mount_n_local)
+    return cam_points(opaque, point), cam_dirs(opaque, mount_n_local)
