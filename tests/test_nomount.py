@@ -63,7 +63,8 @@ def test_nomount_plate_keeps_its_rim_and_is_measured_with_covering_uncertainty()
     err = (result.thickness_mm - truth.thickness_mm)[ok]
     sigma = result.uncertainty_mm[ok]
     coverage = float(np.mean(np.abs(err) <= 1.96 * sigma))
-    assert 0.85 <= coverage <= 1.0
+    # Measured: 0.983 / 0.976 / 0.978 (seeds 3 / 4 / 5); issue 12's target for plates is 0.93-0.98.
+    assert 0.93 <= coverage <= 1.0
     assert np.sqrt(np.mean(err**2)) < 0.3
 
 

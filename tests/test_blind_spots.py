@@ -1,0 +1,129 @@
+"""The simulator's former blind spots, measured end to end: no mount, a 1 degree wedge, a strong lens (issue 12).
+
+Each scene is seen against the bare board (no mount, no marker, no distance:
+no cue fixes the object's position along the rays). What a measuring
+instrument owes the user there is an uncertainty that covers the error, or
+a plain "not determined" with the reason; a wrong thickness with a tight
+uncertainty is the failure these tests look for. Small captures (128 x 106,
+a coarser board, 5 frames) keep each test to a few seconds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from functools import cache
+
+import numpy as np
+import pytest
+
+from glassgauge.camera import Intrinsics
+from glassgauge.capture import CaptureSet
+from glassgauge.measurement import Measurement
+from glassgauge.patterns.spec import BoardPatternSpec
+from glassgauge.pipeline import MeasureParams, measure
+from glassgauge.simulate import SensorSpec, builtin_scene, simulate_capture
+
+# 4.3 mm per pixel at 650 mm: the 160 mm wedge spans about 37 px, the 110 mm lens about 25 px.
+SMALL_CAMERA = Intrinsics(width=128, height=106, fx=150.0, fy=150.0, cx=63.5, cy=52.5)
+
+
+@dataclass(frozen=True)
+class Scored:
+    """A measurement scored against the simulator's ground truth."""
+
+    measurement: Measurement
+    #: Pixels whose centre ray passes through the glass to both boards.
+    n_through: int
+    #: Share of those the measurement reports a thickness for.
+    measured_share: float
+    #: Share of the measured pixels whose error lies within the 95 % interval (1.96 sigma).
+    coverage: float
+    rmse_mm: float
+    #: Camera-frame z of the measured front points, mm.
+    front_z_mm: np.ndarray
+
+
+@cache
+def _capture(name: str, seed: int) -> CaptureSet:
+    scene = replace(
+        builtin_scene(name),
+        sensor=SensorSpec(intrinsics=SMALL_CAMERA, supersample=1, lens_blur_sigma_px=0.5),
+        board=BoardPatternSpec(bits_x=6, bits_y=6, phase_steps=4),
+        n_frames=5,
+    )
+    return simulate_capture(scene, seed=seed)
+
+
+@cache
+def scored(name: str, seed: int = 3) -> Scored:
+    capture = _capture(name, seed)
+    truth = capture.ground_truth
+    assert truth is not None
+    m = truth.masks
+    through = np.asarray(m["transmitted"] & m["board_near"] & m["board_far"], dtype=bool)
+    result = measure(capture, MeasureParams())
+    ok = through & np.asarray(result.valid, dtype=bool)
+    err = (result.thickness_mm - truth.thickness_mm)[ok]
+    sigma = result.uncertainty_mm[ok]
+    return Scored(
+        measurement=result,
+        n_through=int(through.sum()),
+        measured_share=float(ok.sum() / max(1, through.sum())),
+        coverage=float(np.mean(np.abs(err) <= 1.96 * sigma)) if err.size else float("nan"),
+        rmse_mm=float(np.sqrt(np.mean(err**2))) if err.size else float("nan"),
+        front_z_mm=np.asarray(result.reconstruction.front_mm[..., 2])[ok],
+    )
+
+
+def test_scenes_have_no_cue():
+    """The scenes measured here hold nothing that fixes the position: no mount, no marker (the plate: test_nomount)."""
+    for name in ("wedge1_nomount", "lens150_nomount"):
+        capture = _capture(name, seed=3)
+        assert capture.metadata["mount"]["kind"] == "none"
+        masks = capture.ground_truth.masks
+        assert not masks["mount"].any() and "marker" not in masks
+        assert masks["transmitted"].sum() > 400
+
+
+def test_wedge1_without_a_cue_is_covered_or_not_determined():
+    """A 1 degree wedge without a cue: the 95 % interval covers the error, or the thickness is reported undetermined.
+
+    The exit direction is measured there, so the position along the rays is
+    not fixed by a plate's closed form; the uncertainty must hold that mode.
+    """
+    s = scored("wedge1_nomount")
+    m = s.measurement
+    # Measured (seed 3): coverage 1.00 (median sigma 2.2 mm, RMSE 0.29 mm) on 0.42 of the 1303 through
+    # pixels, thickness_determined False with the position's +-231 mm named; seeds 4, 5: coverage 1.00.
+    assert s.measured_share > 0.2
+    assert s.coverage >= 0.90 or not m.thickness_determined
+    if not m.thickness_determined:
+        # The user is told what would fix it.
+        assert any(cue in m.not_determined_reason for cue in ("mount", "distance", "marker"))
+    assert (s.front_z_mm > 0).all()
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "issue 12: lens150 without a cue, coverage 0.385 (target >= 0.90): thickness biased -4.9 mm "
+        "(RMSE 5.3 mm) against a median sigma of 2.7 mm; the position's std is taken as 4.0 mm and "
+        "the front range did not settle (seed 3)"
+    ),
+)
+def test_strong_lens_without_a_cue_uncertainty_covers_its_error():
+    s = scored("lens150_nomount")
+    assert s.coverage >= 0.90
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "issue 12: lens150 without a cue is measured on 0.107 of its 484 through pixels (target >= 0.65), "
+        "only where the truth is 19.6-22.6 mm (through pixels: 15.7-25.0 mm): the thin rim is lost and "
+        "34 % of the through pixels are holes, 28 % glare (seed 3)"
+    ),
+)
+def test_strong_lens_without_a_cue_is_measured_on_most_of_its_pixels():
+    s = scored("lens150_nomount")
+    assert s.measured_share >= 0.65
