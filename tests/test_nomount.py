@@ -9,9 +9,11 @@ import numpy as np
 from scipy import ndimage
 
 from glassgauge.camera import Intrinsics
-from glassgauge.capture import CaptureSet
+from glassgauge.capture import BoardPosition, CaptureSet, Condition
+from glassgauge.patching import detect_specular
 from glassgauge.patterns.spec import BoardPatternSpec
 from glassgauge.pipeline import MeasureParams, measure
+from glassgauge.reconstruct import light_paths_from_capture
 from glassgauge.simulate import SensorSpec, builtin_scene, simulate_capture
 
 # A narrow 128 x 106 camera (4.3 mm per pixel at the plate), a coarser board, 5 frames: a few seconds.
@@ -70,10 +72,6 @@ def test_nomount_plate_keeps_its_rim_and_is_measured_with_covering_uncertainty()
 
 def test_noise_free_ir_scaled_to_one_with_unlit_pixels_at_zero():
     """Noise-free IR in 0-1 with what sees no board at exactly 0: decoded, no false glare (issue 12)."""
-    from glassgauge.capture import BoardPosition, Condition
-    from glassgauge.patching import detect_specular
-    from glassgauge.reconstruct import light_paths_from_capture
-
     scene = replace(
         builtin_scene("plate30_nomount"),
         sensor=SensorSpec(intrinsics=SMALL_CAMERA, supersample=1, lens_blur_sigma_px=0.5),

@@ -4,20 +4,25 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from glassgauge import tof
-from glassgauge.camera import pixel_rays, pixels_to_rays, ray_norm_factor
+from glassgauge.camera import KINECT_V2, pixel_rays, pixels_to_rays, ray_norm_factor
 from glassgauge.capture import read_capture, write_capture
 from glassgauge.cli import main
 from glassgauge.errors import GlassgaugeError
 from glassgauge.simulate import (
+    MarkerSpec,
     NoiseSpec,
     Pose,
     Scene,
     WedgeObject,
     simulate_capture,
     simulate_frames,
+    trace_through_object,
 )
+from glassgauge.simulate.returns import lens_blur
+from glassgauge.simulate.subrays import sub_pixel_rays
 
 
 @pytest.fixture(scope="module")
@@ -260,7 +265,6 @@ def test_multipath_phase_shift_closed_form(downsampled_scene):
     ok = (depth > 0) & gt.masks["transmitted"] & gt.masks["board_near"] & ~gt.masks["specular"]
     ok &= ~gt.masks["mixed"]
     assert ok.sum() > 20
-    from glassgauge.simulate import trace_through_object
 
     rays = pixel_rays(cap.sensor.intrinsics)[ok]
     res = trace_through_object(np.zeros(3), rays, scene.object, scene.material.n)
@@ -278,10 +282,6 @@ def test_multipath_phase_shift_closed_form(downsampled_scene):
 
 
 def test_cropped_lens_blur_equals_full_blur():
-    from scipy import ndimage
-
-    from glassgauge.simulate.returns import lens_blur
-
     rng = np.random.default_rng(0)
     a = np.zeros((40, 50))
     a[3:12, 30:50] = rng.random((9, 20))
@@ -307,8 +307,6 @@ def test_board_only_capture_has_empty_object_masks(downsampled_scene):
 
 def test_driver_filters_remove_flying_pixels_only_where_returns_mix(downsampled_scene):
     """hole_flying comes from tof.filter_flying_pixels: at edges and the specular rim, not in the glass."""
-    from scipy import ndimage
-
     cap = simulate_capture(downsampled_scene(frames=3, downsample=4), seed=1)
     gt = cap.ground_truth
     flying = gt.masks["hole_flying"]
@@ -327,9 +325,6 @@ def test_driver_filters_remove_flying_pixels_only_where_returns_mix(downsampled_
 
 
 def test_interpolated_sub_pixel_rays_match_exact_undistortion():
-    from glassgauge.camera import KINECT_V2
-    from glassgauge.simulate.subrays import sub_pixel_rays
-
     intr = replace(KINECT_V2, width=128, height=106, fx=91.4, fy=91.4, cx=64.3, cy=52.6)
     rays = sub_pixel_rays(intr, 3)
     off = np.array([-1 / 3, 0.0, 1 / 3])
@@ -347,10 +342,6 @@ def test_interpolated_sub_pixel_rays_match_exact_undistortion():
 
 def test_markers_are_seen_directly_and_masked(downsampled_scene):
     """Front-surface markers: the depth reads the front surface, the glass behind them is hidden."""
-    from scipy import ndimage
-
-    from glassgauge.simulate import MarkerSpec
-
     scene = downsampled_scene("plate30_nomount", frames=1, noise=False, downsample=4)
     scene = replace(scene, markers=MarkerSpec(xy_mm=((-50.0, -50.0), (50.0, 40.0)), size_mm=40.0))
     cap = simulate_capture(scene, seed=0)

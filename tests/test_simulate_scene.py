@@ -7,7 +7,7 @@ import pytest
 
 from glassgauge.camera import KINECT_V2, pixels_to_rays
 from glassgauge.errors import GlassgaugeError
-from glassgauge.simulate import SCENE_NAMES, Scene, builtin_scene, load_scene, scale_intrinsics
+from glassgauge.simulate import SCENE_NAMES, VARIANT_SUFFIXES, Scene, builtin_scene, load_scene, scale_intrinsics
 
 
 @pytest.mark.parametrize("name", SCENE_NAMES)
@@ -85,8 +85,6 @@ def test_scale_intrinsics_keeps_rays():
 
 
 def test_every_scene_has_nomount_and_marker_variants():
-    from glassgauge.simulate import VARIANT_SUFFIXES
-
     bases = [n for n in SCENE_NAMES if not n.endswith(VARIANT_SUFFIXES)]
     assert {"wedge1", "lens150", "meniscus"} <= set(bases)
     for base in bases:

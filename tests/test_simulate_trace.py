@@ -10,13 +10,16 @@ from glassgauge.errors import GlassgaugeError
 from glassgauge.simulate import (
     CylinderObject,
     LensObject,
+    MarkerSpec,
     MountSpec,
     PlateObject,
     Pose,
     StepObject,
     WedgeObject,
+    builtin_scene,
     trace_through_object,
 )
+from glassgauge.simulate.subrays import _trace_object
 from glassgauge.simulate.surfaces import CylinderSurface, PlaneSurface, SphereSurface, StepSurface
 from glassgauge.simulate.trace import fresnel_reflectance, refract
 
@@ -230,9 +233,6 @@ def test_bad_inputs():
 
 @pytest.mark.parametrize("name", ["plate30", "curved", "cylinder", "step", "wedge"])
 def test_culled_trace_equals_full_trace(name):
-    from glassgauge.simulate import builtin_scene
-    from glassgauge.simulate.subrays import _trace_object
-
     scene = builtin_scene(name).with_options(downsample=8)
     rays = pixel_rays(scene.sensor.camera).reshape(-1, 3)
     culled = _trace_object(scene, scene.object, rays)
@@ -253,8 +253,6 @@ def test_culled_trace_equals_full_trace(name):
 )
 def test_thick_lens_back_focal_length(scene_name, r1, r2):
     """A paraxial ray parallel to the axis crosses it at the thick-lens back focal length."""
-    from glassgauge.simulate import builtin_scene
-
     lens = builtin_scene(scene_name).object
     assert isinstance(lens, LensObject)
     lens = LensObject(lens.diameter_mm, lens.center_thickness_mm, lens.front_radius_mm, lens.back_radius_mm)
@@ -275,8 +273,6 @@ def test_thick_lens_back_focal_length(scene_name, r1, r2):
 
 
 def test_markers_occlude_the_glass_and_are_seen_on_the_front_surface():
-    from glassgauge.simulate import MarkerSpec
-
     lens = LensObject(110.0, 25.0, 150.0, None, pose=Pose((0.0, 0.0, 650.0), (4.0, 0.0, 0.0)))
     markers = MarkerSpec(xy_mm=((20.0, 10.0),), size_mm=8.0, shape="disc")
     rays = pixel_rays(Intrinsics(200, 200, 800.0, 800.0, 99.5, 99.5))
@@ -295,8 +291,6 @@ def test_markers_occlude_the_glass_and_are_seen_on_the_front_surface():
 
 
 def test_marker_spec_validation():
-    from glassgauge.simulate import MarkerSpec
-
     with pytest.raises(GlassgaugeError, match="shape"):
         MarkerSpec(xy_mm=((0.0, 0.0),), shape="star")
     with pytest.raises(GlassgaugeError, match="size_mm"):
