@@ -55,6 +55,10 @@ def test_load_scene_file(tmp_path):
         (("noise", "enabled"), "yes", "noise.enabled"),
         (("mount", "kind"), "clamp", "MountSpec.kind"),
         (("unknown_key",), 1, "unknown field"),
+        (("positions",), 5, "scene.positions"),
+        (("object", "kind"), ["plate"], "object.kind"),
+        (("object", "pose"), [0.0, 0.0, 650.0], "pose: expected a JSON object"),
+        (("markers",), {"xy_mm": [[0.0]]}, "MarkerSpec.xy_mm"),
     ],
 )
 def test_bad_scene_values_name_the_field(path, value, match):
