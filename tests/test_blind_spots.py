@@ -108,7 +108,8 @@ def test_wedge1_without_a_cue_is_covered_or_not_determined():
     reason=(
         "issue 12: lens150 without a cue, coverage 0.385 (target >= 0.90): thickness biased -4.9 mm "
         "(RMSE 5.3 mm) against a median sigma of 2.7 mm; the position's std is taken as 4.0 mm and "
-        "the front range did not settle (seed 3)"
+        "the front range did not settle (seed 3). Finer sampling covers better but not reliably: "
+        "fx 300 (2.2 mm/px) 0.99 / 0.89 (seeds 3 / 4), --downsample 2 with 30 frames 0.99"
     ),
 )
 def test_strong_lens_without_a_cue_uncertainty_covers_its_error():
@@ -121,7 +122,8 @@ def test_strong_lens_without_a_cue_uncertainty_covers_its_error():
     reason=(
         "issue 12: lens150 without a cue is measured on 0.107 of its 484 through pixels (target >= 0.65), "
         "only where the truth is 19.6-22.6 mm (through pixels: 15.7-25.0 mm): the thin rim is lost and "
-        "34 % of the through pixels are holes, 28 % glare (seed 3)"
+        "34 % of the through pixels are holes, 28 % glare (seed 3); fx 300: 0.39 / 0.40, "
+        "--downsample 2: 0.21 of the object mask"
     ),
 )
 def test_strong_lens_without_a_cue_is_measured_on_most_of_its_pixels():
