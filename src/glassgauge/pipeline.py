@@ -4,18 +4,23 @@ Stages, in data-flow order (each timed into ``Measurement.timings_s``)::
 
     depth        average the object depth frames of board position 1, z -> path
                  (glassgauge.reconstruct.depth_stack_to_path)
-    holes        invalid depth and specular contamination (glassgauge.patching)
+    holes        invalid depth and specular contamination
+                 (glassgauge.reconstruct.find_holes over glassgauge.patching)
     light_paths  decode every IR stack, calibrate every board position, build
                  V1, B_k, V2, D per pixel (glassgauge.reconstruct.light_paths_from_capture)
     patching     fill the object's holes in the excess path and the board
                  points (glassgauge.reconstruct.fill_light_paths)
     reconstruct  front and back surfaces, thickness, uncertainty
                  (glassgauge.reconstruct.reconstruct), then the re-solve
-                 policy (:func:`choose_fill`)
+                 policy (glassgauge.reconstruct.choose_fill) and the index
+                 term (glassgauge.reconstruct.index_term)
 
 :func:`measure` is the Python API behind ``glassgauge measure`` and
 ``glassgauge demo`` (:func:`glassgauge.demo.run_demo` simulates a built-in
-scene first).
+scene first). The stages' algorithms live in ``glassgauge.reconstruct``;
+``choose_indices``, ``index_term``, ``IndexChoice``, ``choose_fill``,
+``FillDecision``, ``find_holes``, ``glare_mask`` and ``white_ir`` are
+re-exported here for compatibility.
 """
 
 from __future__ import annotations
@@ -25,18 +30,17 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
 from glassgauge import __version__
 from glassgauge.camera import path_to_zdepth
-from glassgauge.capture import CaptureSet, Material, read_capture
+from glassgauge.capture import CaptureSet, read_capture
 from glassgauge.errors import GlassgaugeError
-from glassgauge.materials import IndexUncertainty, get_material
+from glassgauge.materials import get_material
 from glassgauge.measurement import Measurement
-from glassgauge.patching import CNN_METHODS, METHODS, DipParams, detect_holes, detect_specular
+from glassgauge.patching import CNN_METHODS, METHODS, DipParams
 from glassgauge.patterns import decode_board
 from glassgauge.reconstruct import (
     FilledPaths,
@@ -46,27 +50,33 @@ from glassgauge.reconstruct import (
     SolverParams,
     depth_stack_to_path,
     fill_light_paths,
-    holes_across_regions,
     light_paths_from_capture,
     reconstruct,
 )
 from glassgauge.reconstruct.budget import systematic_map, uncertainty_budget
 from glassgauge.reconstruct.corrections import CorrectionParams, CorrectionReport, correct_capture
-from glassgauge.reconstruct.index import index_thickness_sensitivity
+from glassgauge.reconstruct.fill import FillDecision, choose_fill
+from glassgauge.reconstruct.holes import SPECULAR_DILATE_PX_AT_512, find_holes, glare_mask, white_ir
+from glassgauge.reconstruct.index import IndexChoice, choose_indices, index_term
 from glassgauge.reconstruct.multipath import MultipathEstimate, estimate_multipath
-from glassgauge.tof import sensor_wavelength_nm
 
 __all__ = [
     "DEFAULT_PATCHER",
+    "SPECULAR_DILATE_PX_AT_512",
     "STAGES",
     "FillDecision",
     "IndexChoice",
     "MeasureParams",
+    "StageTimer",
     "choose_fill",
     "choose_indices",
+    "find_holes",
+    "glare_mask",
     "index_term",
     "measure",
     "measure_directory",
+    "recorded_distance_cue",
+    "white_ir",
 ]
 
 F64 = NDArray[np.float64]
@@ -77,9 +87,6 @@ STAGES = ("sensor_corrections", "depth", "holes", "light_paths", "patching", "re
 
 #: Patcher of the pipeline: best thickness inside former holes (BENCHMARKS.md, "Patching in the pipeline").
 DEFAULT_PATCHER = "fgs"
-
-#: Growth of the glare region at 512 px image width (the lens blur's tail, ``detect_specular``).
-SPECULAR_DILATE_PX_AT_512 = 2
 
 
 def _finite_above(name: str, value: float | None, above: float) -> None:
@@ -199,82 +206,6 @@ class MeasureParams:
         return FillParams(method=self.patcher, window_px=self.solver.window, dip=dip)
 
 
-@dataclass(frozen=True)
-class IndexChoice:
-    """Where the indices of a measurement come from (docs/materials.md, "Which index is used")."""
-
-    material: Material | None
-    source: Literal["given", "capture", "catalogue", "estimated"]
-    name: str | None = None
-    wavelength_nm: float | None = None
-    uncertainty: IndexUncertainty | None = None
-
-
-def _wavelength_nm(capture: CaptureSet, params: MeasureParams) -> float | None:
-    if params.wavelength_nm is not None:
-        return params.wavelength_nm
-    if capture.sensor.wavelength_nm is not None:
-        return capture.sensor.wavelength_nm
-    return sensor_wavelength_nm(capture.sensor.name)
-
-
-def choose_indices(capture: CaptureSet, params: MeasureParams) -> IndexChoice:
-    """Indices by precedence: numbers given, a named material, the capture's numbers, its name, estimation."""
-    wavelength = _wavelength_nm(capture, params)
-    cap = capture.material
-    name = params.material if params.material is not None else cap.name if cap is not None else None
-    if params.n is not None or params.n_group is not None:
-        n, n_g = params.n, params.n_group
-        given = Material(n=n if n is not None else n_g, n_group=n_g if n_g is not None else n, name=name)
-        return IndexChoice(given, "given", name, wavelength)
-    numbers = cap is not None and (cap.n is not None or cap.n_group is not None)
-    if params.known_thickness_mm is not None:
-        # A region of known thickness measures the index: it replaces any nominal one.
-        return IndexChoice(None, "estimated", name, wavelength)
-    if params.material is None and numbers and cap is not None:
-        return IndexChoice(
-            Material(n=cap.phase_index, n_group=cap.group_index, name=cap.name), "capture", cap.name, wavelength
-        )
-    if name is None:
-        return IndexChoice(None, "estimated", None, wavelength)
-    spec = get_material(name)
-    if wavelength is None:
-        raise GlassgaugeError(
-            f"wavelength_nm: the indices of {spec.name} depend on the wavelength, and sensor "
-            f"{capture.sensor.name!r} has no documented one; give --wavelength-nm or sensor.wavelength_nm"
-        )
-    n, n_g = spec.indices(wavelength)
-    return IndexChoice(
-        Material(n=n, n_group=n_g, name=spec.name), "catalogue", spec.name, wavelength,
-        spec.index_uncertainty(wavelength),
-    )
-
-
-def index_term(
-    paths: LightPaths, rec: Reconstruction, choice: IndexChoice, window: int
-) -> tuple[F64, float | None, float | None]:
-    """Per-pixel thickness uncertainty from the indices, and the indices' standard uncertainties.
-
-    A library material contributes its stated tolerance as a common scaling of
-    ``n - 1`` and ``n_g - 1`` (``glassgauge.materials.catalogue``); an index
-    estimated from a known region contributes its ``n_std`` (``n`` and ``n_g``
-    move together there, ``n = n_g - dispersion``). Numbers given by the user
-    or the capture carry no stated uncertainty: the term is 0.
-    """
-    thickness = np.asarray(rec.thickness_mm, dtype=np.float64)
-    valid = np.asarray(rec.valid, dtype=bool) & np.isfinite(thickness)
-    if choice.uncertainty is not None:
-        dn, dn_g = choice.uncertainty.n_std, choice.uncertainty.n_group_std
-    elif choice.source == "estimated" and rec.n_std:
-        dn = dn_g = float(rec.n_std)
-    else:
-        return np.where(valid, 0.0, np.nan), None, None
-    term = index_thickness_sensitivity(
-        paths, thickness, valid, float(rec.n), float(rec.n_group), dn, dn_g, window=window
-    )
-    return np.where(valid, term, np.nan), dn, dn_g
-
-
 class StageTimer:
     """Wall time per named stage, with an optional callback per stage start."""
 
@@ -292,70 +223,6 @@ class StageTimer:
             yield
         finally:
             self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
-
-
-@dataclass(frozen=True)
-class FillDecision:
-    """What the re-solve policy (:func:`choose_fill`) decided about a solve with filled holes.
-
-    Attributes
-    ----------
-    action : {"keep", "unfill", "refill"}
-        ``keep`` the solve; solve the ``unfill``-ed light paths instead; or
-        ``refill`` without the holes of ``exclude`` and solve again.
-    exclude : ndarray of bool, shape (H, W)
-        Filled pixels that stay unmeasured.
-    note : str
-        The reason, for the measurement's message ("" for ``keep``).
-    """
-
-    action: Literal["keep", "unfill", "refill"]
-    exclude: Mask
-    note: str = ""
-
-
-def choose_fill(rec: Reconstruction, filled: Mask, edge_jump_mm: float) -> FillDecision:
-    """The re-solve policy: is a solve with filled holes kept?
-
-    1. When the solver measured the exit direction (the object is not
-       plane-parallel: a wedge, a lens), the fill is not trusted: it assumes a
-       locally plane-parallel object, and on wedges and lenses it was measured
-       far off (docs/pipeline.md). All filled holes stay unmeasured.
-    2. Else, holes whose measured border lies in two thickness regions
-       (:func:`glassgauge.reconstruct.holes_across_regions`) cross a step's
-       wall, whose place inside the hole nothing in the data says: they stay
-       unmeasured, the others are filled again.
-    3. Else the solve stands.
-
-    Parameters
-    ----------
-    rec : Reconstruction
-        The solve with the fill.
-    filled : ndarray of bool, shape (H, W)
-        The filled pixels.
-    edge_jump_mm : float
-        The solver's region-separating thickness step (``SolverParams.edge_jump_mm``).
-
-    Returns
-    -------
-    FillDecision
-    """
-    none = np.zeros(filled.shape, dtype=bool)
-    if not filled.any():
-        return FillDecision("keep", none)
-    if rec.extra.get("exit_mode") == "measured":
-        return FillDecision(
-            "unfill",
-            filled.copy(),
-            "holes left unmeasured: the exit direction is measured (not plane-parallel), where filling is not trusted",
-        )
-    straddling = holes_across_regions(
-        filled, np.asarray(rec.thickness_mm), np.asarray(rec.valid, dtype=bool), edge_jump_mm
-    )
-    if straddling.any():
-        note = f"{int(straddling.sum())} hole pixels left unmeasured: their holes cross a step"
-        return FillDecision("refill", straddling, note)
-    return FillDecision("keep", none)
 
 
 def measure(
@@ -423,18 +290,7 @@ def measure(
         rec, result, notes = _solve(
             capture, params, choice, corrections, paths, holes, result, fill_params, guide_ir
         )
-        index_mm, n_std, n_group_std = index_term(result.paths, rec, choice, params.solver.window)
-        budget, systematic_mm = _budget(result.paths, rec, corrections, params)
-        uncertainty = np.asarray(rec.uncertainty_mm, dtype=np.float64)
-        rec = replace(
-            rec,
-            uncertainty_mm=np.sqrt(uncertainty**2 + index_mm**2 + np.nan_to_num(systematic_mm) ** 2),
-            n_std=float(n_std) if n_std is not None else rec.n_std,
-        )
-    measured = np.asarray(rec.valid, dtype=bool) & np.isfinite(rec.thickness_mm)
-    budget["index"] = float(np.sqrt(np.mean(index_mm[measured] ** 2))) if measured.any() else float("nan")
-    if "combined" in budget:
-        budget["combined"] = float(np.hypot(budget["combined"], budget["index"]))
+        rec, budget, n_group_std = _combine_uncertainty(result.paths, rec, choice, corrections, params)
     depth_after = np.asarray(
         path_to_zdepth(np.where(result.filled, result.paths.path_mm, path_holes), intr), dtype=np.float64
     )
@@ -468,6 +324,25 @@ def measure(
         source=source,
         versions={"glassgauge": __version__},
     )
+
+
+def _combine_uncertainty(
+    paths: LightPaths, rec: Reconstruction, choice: IndexChoice, corrections: CorrectionReport, params: MeasureParams
+) -> tuple[Reconstruction, dict[str, float], float | None]:
+    """The solve's uncertainty with the index term and the sensor systematics in quadrature, and the budget."""
+    index_mm, n_std, n_group_std = index_term(paths, rec, choice, params.solver.window)
+    budget, systematic_mm = _budget(paths, rec, corrections, params)
+    uncertainty = np.asarray(rec.uncertainty_mm, dtype=np.float64)
+    rec = replace(
+        rec,
+        uncertainty_mm=np.sqrt(uncertainty**2 + index_mm**2 + np.nan_to_num(systematic_mm) ** 2),
+        n_std=float(n_std) if n_std is not None else rec.n_std,
+    )
+    measured = np.asarray(rec.valid, dtype=bool) & np.isfinite(rec.thickness_mm)
+    budget["index"] = float(np.sqrt(np.mean(index_mm[measured] ** 2))) if measured.any() else float("nan")
+    if "combined" in budget:
+        budget["combined"] = float(np.hypot(budget["combined"], budget["index"]))
+    return rec, budget, n_group_std
 
 
 def _fill(paths: LightPaths, holes: Mask, fill_params: FillParams | None, guide: F64 | None) -> FilledPaths:
@@ -588,36 +463,3 @@ def measure_directory(
     """Read a capture directory (``docs/capture-format.md``) and :func:`measure` it."""
     capture = read_capture(capture_dir)
     return measure(capture, params, source=str(capture_dir), on_stage=on_stage, progress=progress)
-
-
-def white_ir(capture: CaptureSet, condition: Literal["object", "reference"]) -> F64 | None:
-    """IR image of the all-white board frame at position 1 (``object`` or ``reference``), if the board has one."""
-    names = capture.board.pattern_names()
-    if "white" not in names:
-        return None
-    stack = getattr(capture.positions[0], condition).ir
-    return np.asarray(stack[names.index("white")], dtype=np.float64)
-
-
-def glare_mask(capture: CaptureSet, depth_z_mm: F64, holes: Mask) -> Mask:
-    """The holes that are specular contamination, not missing depth (the report's map of causes)."""
-    return holes & ~detect_holes(depth_z_mm, range_mm=capture.sensor.valid_range_mm)
-
-
-def find_holes(capture: CaptureSet, depth_z_mm: F64) -> Mask:
-    """Depth holes of position 1: invalid depth (0/NaN/out of range) plus specularly contaminated pixels."""
-    sensor = capture.sensor
-    holes = detect_holes(depth_z_mm, range_mm=sensor.valid_range_mm)
-    first = capture.positions[0]
-    if capture.board.white_black or capture.board.inverse:
-        dilate = max(1, round(SPECULAR_DILATE_PX_AT_512 * sensor.intrinsics.width / 512))
-        holes |= detect_specular(
-            first.object.ir,
-            first.reference.ir,
-            capture.board,
-            depth_object_mm=first.object.depth_mm,
-            depth_reference_mm=first.reference.depth_mm,
-            saturation=sensor.ir_saturation,
-            dilate_px=dilate,
-        )
-    return holes

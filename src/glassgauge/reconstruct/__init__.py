@@ -24,14 +24,17 @@ from glassgauge.reconstruct.closed_form import (
 )
 from glassgauge.reconstruct.depth import depth_stack_to_path, prepare_depth
 from glassgauge.reconstruct.fill import (
+    FillDecision,
     FilledPaths,
     FillParams,
+    choose_fill,
     fill_light_paths,
     fill_sigma,
     fill_targets,
     holes_across_regions,
 )
-from glassgauge.reconstruct.index import IndexEstimate, estimate_index
+from glassgauge.reconstruct.holes import find_holes, glare_mask, white_ir
+from glassgauge.reconstruct.index import IndexChoice, IndexEstimate, choose_indices, estimate_index, index_term
 from glassgauge.reconstruct.paths import (
     LightPaths,
     compute_light_paths,
@@ -48,14 +51,18 @@ from glassgauge.reconstruct.solver_default import solve_default
 from glassgauge.reconstruct.solver_paper import solve_paper
 
 __all__ = [
+    "FillDecision",
     "FillParams",
     "FilledPaths",
+    "IndexChoice",
     "IndexEstimate",
     "LightPaths",
     "Material",
     "PlateSolution",
     "Reconstruction",
     "SolverParams",
+    "choose_fill",
+    "choose_indices",
     "compute_light_paths",
     "depth_stack_to_path",
     "detect_markers",
@@ -64,8 +71,11 @@ __all__ = [
     "fill_light_paths",
     "fill_sigma",
     "fill_targets",
+    "find_holes",
     "fit_exit_lines",
+    "glare_mask",
     "holes_across_regions",
+    "index_term",
     "light_paths_from_capture",
     "plate_closed_form",
     "plate_closed_form_from_offsets",
@@ -76,6 +86,7 @@ __all__ = [
     "solve_front_distance",
     "solve_paper",
     "solve_segment",
+    "white_ir",
 ]
 
 

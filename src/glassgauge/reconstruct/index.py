@@ -11,26 +11,46 @@ with the linear quantities averaged over a window first and the phase index
 tied to it by ``n = n_g - dispersion`` (refraction only changes the direction
 inside the glass, a second-order effect on ``T``). Its uncertainty is
 ``sigma_n_g = sigma(mean T) / |d mean T / d n_g|``.
+
+Also here: which indices a measurement uses (:func:`choose_indices`, the
+precedence of docs/materials.md) and the thickness uncertainty they carry
+(:func:`index_term`, from :func:`index_thickness_sensitivity`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal, Protocol
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import brentq
 
+from glassgauge.capture import CaptureSet, Material
 from glassgauge.errors import GlassgaugeError
 from glassgauge.geometry import fit_plane
+from glassgauge.materials import IndexUncertainty, get_material
 from glassgauge.reconstruct.closed_form import plate_closed_form_from_offsets
 from glassgauge.reconstruct.filters import masked_box_mean
 from glassgauge.reconstruct.masking import clean_mask
 from glassgauge.reconstruct.paths import LightPaths
-from glassgauge.reconstruct.result import SolverParams
+from glassgauge.reconstruct.result import Reconstruction, SolverParams
 from glassgauge.reconstruct.uncertainty import closed_form_sigma
+from glassgauge.tof import sensor_wavelength_nm
 
-__all__ = ["IndexEstimate", "estimate_index", "index_thickness_sensitivity"]
+__all__ = [
+    "IndexChoice",
+    "IndexEstimate",
+    "IndexRequest",
+    "IndexSource",
+    "choose_indices",
+    "estimate_index",
+    "index_term",
+    "index_thickness_sensitivity",
+]
+
+F64 = NDArray[np.float64]
+
 
 
 @dataclass(frozen=True)
@@ -231,3 +251,98 @@ def index_thickness_sensitivity(
     fallback = float(np.median(rel[good])) if good.any() else abs(dn_group) / (n_group - 1.0)
     out[m] = np.where(good, rel, fallback)[m] * np.abs(t[m])
     return out
+
+
+#: Where the indices of a measurement come from (:class:`IndexChoice`).
+IndexSource = Literal["given", "capture", "catalogue", "estimated"]
+
+
+class IndexRequest(Protocol):
+    """What a measurement asks of the indices (``glassgauge.pipeline.MeasureParams`` is one)."""
+
+    @property
+    def n(self) -> float | None: ...
+    @property
+    def n_group(self) -> float | None: ...
+    @property
+    def material(self) -> str | None: ...
+    @property
+    def wavelength_nm(self) -> float | None: ...
+    @property
+    def known_thickness_mm(self) -> float | None: ...
+
+
+@dataclass(frozen=True)
+class IndexChoice:
+    """Where the indices of a measurement come from (docs/materials.md, "Which index is used")."""
+
+    material: Material | None
+    source: IndexSource
+    name: str | None = None
+    wavelength_nm: float | None = None
+    uncertainty: IndexUncertainty | None = None
+
+
+def _wavelength_nm(capture: CaptureSet, params: IndexRequest) -> float | None:
+    if params.wavelength_nm is not None:
+        return params.wavelength_nm
+    if capture.sensor.wavelength_nm is not None:
+        return capture.sensor.wavelength_nm
+    return sensor_wavelength_nm(capture.sensor.name)
+
+
+def choose_indices(capture: CaptureSet, params: IndexRequest) -> IndexChoice:
+    """Indices by precedence: numbers given, a named material, the capture's numbers, its name, estimation."""
+    wavelength = _wavelength_nm(capture, params)
+    cap = capture.material
+    name = params.material if params.material is not None else cap.name if cap is not None else None
+    if params.n is not None or params.n_group is not None:
+        n, n_g = params.n, params.n_group
+        given = Material(n=n if n is not None else n_g, n_group=n_g if n_g is not None else n, name=name)
+        return IndexChoice(given, "given", name, wavelength)
+    numbers = cap is not None and (cap.n is not None or cap.n_group is not None)
+    if params.known_thickness_mm is not None:
+        # A region of known thickness measures the index: it replaces any nominal one.
+        return IndexChoice(None, "estimated", name, wavelength)
+    if params.material is None and numbers and cap is not None:
+        return IndexChoice(
+            Material(n=cap.phase_index, n_group=cap.group_index, name=cap.name), "capture", cap.name, wavelength
+        )
+    if name is None:
+        return IndexChoice(None, "estimated", None, wavelength)
+    spec = get_material(name)
+    if wavelength is None:
+        raise GlassgaugeError(
+            f"wavelength_nm: the indices of {spec.name} depend on the wavelength, and sensor "
+            f"{capture.sensor.name!r} has no documented one; give --wavelength-nm or sensor.wavelength_nm"
+        )
+    n, n_g = spec.indices(wavelength)
+    return IndexChoice(
+        Material(n=n, n_group=n_g, name=spec.name), "catalogue", spec.name, wavelength,
+        spec.index_uncertainty(wavelength),
+    )
+
+
+def index_term(
+    paths: LightPaths, rec: Reconstruction, choice: IndexChoice, window: int
+) -> tuple[F64, float | None, float | None]:
+    """Per-pixel thickness uncertainty from the indices, and the indices' standard uncertainties.
+
+    A library material contributes its stated tolerance as a common scaling of
+    ``n - 1`` and ``n_g - 1`` (``glassgauge.materials.catalogue``); an index
+    estimated from a known region contributes its ``n_std`` (``n`` and ``n_g``
+    move together there, ``n = n_g - dispersion``). Numbers given by the user
+    or the capture carry no stated uncertainty: the term is 0.
+    """
+    thickness = np.asarray(rec.thickness_mm, dtype=np.float64)
+    valid = np.asarray(rec.valid, dtype=bool) & np.isfinite(thickness)
+    if choice.uncertainty is not None:
+        dn, dn_g = choice.uncertainty.n_std, choice.uncertainty.n_group_std
+    elif choice.source == "estimated" and rec.n_std:
+        dn = dn_g = float(rec.n_std)
+    else:
+        return np.where(valid, 0.0, np.nan), None, None
+    term = index_thickness_sensitivity(
+        paths, thickness, valid, float(rec.n), float(rec.n_group), dn, dn_g, window=window
+    )
+    return np.where(valid, term, np.nan), dn, dn_g
