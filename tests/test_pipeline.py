@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+import glassgauge.pipeline as pipeline
+import glassgauge.reconstruct as rec
 from glassgauge.capture import CaptureSet, write_capture
 from glassgauge.cli import EXIT_BAD_INPUT, EXIT_OK, EXIT_OUT_OF_TOLERANCE, main
+from glassgauge.cli._common import SOLVER_OPTIONS, add_measure_options, params_from_args
 from glassgauge.errors import GlassgaugeError
 from glassgauge.metrics import thickness_error_stats
 from glassgauge.patching import fill
@@ -234,3 +239,46 @@ def test_every_solver_setting_reaches_the_solver(small_capture):
     assert m.patcher == "none" and not (m.valid & m.holes).any()
     with pytest.raises(GlassgaugeError, match="distance_mm"):
         SolverParams(position_cue="distance")
+
+
+def _measure_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser()
+    add_measure_options(parser)
+    return parser
+
+
+def test_every_solver_setting_has_a_measure_option_with_units_and_a_round_trip():
+    fields = [f.name for f in dataclasses.fields(SolverParams)]
+    assert set(SOLVER_OPTIONS) == set(fields)
+    for name in fields:
+        option, text = SOLVER_OPTIONS[name]
+        # Lengths and widths name their unit in the help.
+        if name.endswith("_mm"):
+            assert text.rstrip().endswith(("mm", "mm^-2")) or ", mm" in text, name
+        if name.endswith("_px"):
+            assert "pixels" in text, name
+    parser = _measure_parser()
+    base = ["--out", "x"]
+    assert params_from_args(parser.parse_args(base)).solver == SolverParams()
+    changed = SolverParams(
+        solver="paper", window=5, edge_jump_mm=0.8, exit_direction="measured", position_cue="distance",
+        distance_mm=640.0, distance_std_mm=0.4, position_tol_mm=0.5, thickness_tol_mm=0.7, profile_steps=9,
+        marker_floor_mm=0.3, rim_px=3, iterations=4, levels=2, tol=1e-8, paper_lambda=2e-3, paper_iterations=50,
+        index_dispersion=0.02, noise_correlation_px=1.5, outlier_k=5.0, outlier_size_px=7, mount_touch_mm=0.4,
+        hole_margin_px=2, edge_margin_px=1, clip_sigma=2.5, scatter_inflation=False, debias_window=False,
+    )
+    argv = list(base)
+    for name in fields:
+        option, _ = SOLVER_OPTIONS[name]
+        value = getattr(changed, name)
+        assert value != getattr(SolverParams(), name), name
+        argv += [f"--no-{option[2:]}"] if value is False else [option, str(value)]
+    assert params_from_args(parser.parse_args(argv)).solver == changed
+    with pytest.raises(GlassgaugeError, match="window"):
+        params_from_args(parser.parse_args([*base, "--window", "4"]))
+
+
+def test_moved_stage_functions_stay_importable_from_the_pipeline():
+    for name in ("choose_fill", "FillDecision", "choose_indices", "index_term", "IndexChoice",
+                 "find_holes", "glare_mask", "white_ir"):
+        assert getattr(pipeline, name) is getattr(rec, name), name

@@ -3,15 +3,27 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
+import time
 from pathlib import Path
-from typing import Any
+from typing import get_args
 
 import numpy as np
 
 from glassgauge.capture import DEFAULT_MAX_PIXELS, INDEX_RANGE
 from glassgauge.errors import GlassgaugeError
+from glassgauge.measurement import Measurement
+from glassgauge.outdir import OutputDir
+from glassgauge.patching import METHODS
+from glassgauge.pipeline import DEFAULT_PATCHER, MeasureParams
+from glassgauge.reconstruct import SolverParams
+from glassgauge.reconstruct.corrections import CorrectionParams
+from glassgauge.reconstruct.result import CueName, ExitName, SolverName
+from glassgauge.report import summarize, write_outputs
+from glassgauge.report.outputs import reserve_output
+from glassgauge.verdict import Verdict, decide_verdict
 
 STAGE_LABELS = {
     "simulate": "simulating the capture",
@@ -25,20 +37,104 @@ STAGE_LABELS = {
 }
 
 
-def add_measure_options(parser: argparse.ArgumentParser) -> None:
-    """Options that map onto :class:`glassgauge.pipeline.MeasureParams`."""
-    from glassgauge.patching import METHODS
-    from glassgauge.pipeline import DEFAULT_PATCHER
+#: Option of every :class:`glassgauge.reconstruct.SolverParams` field, with its help (units named).
+#: The option is the field's name with dashes, except the three older names of the distance cue.
+SOLVER_OPTIONS: dict[str, tuple[str, str]] = {
+    "solver": ("--solver", "reconstruction solver: the project's (default) or the paper's L-BFGS (paper)"),
+    "window": ("--window", "odd averaging window of the linear quantities, pixels (1: none)"),
+    "edge_jump_mm": ("--edge-jump-mm", "thickness step between pixels two apart that separates regions, mm"),
+    "exit_direction": (
+        "--exit-direction",
+        "exit-ray model: parallel to the camera ray (plane-parallel), measured from V2, or auto (where significant)",
+    ),
+    "position_cue": (
+        "--position-cue",
+        "what fixes the object's distance (a plate's thickness never needs it; a wedge's or lens's does)",
+    ),
+    "distance_mm": ("--front-distance-mm", "measured mean front-surface range along the rays, mm"),
+    "distance_std_mm": ("--front-distance-std-mm", "standard uncertainty of --front-distance-mm, mm"),
+    "position_tol_mm": (
+        "--position-tol-mm", "the data fix the position when its standard uncertainty is below this, mm"
+    ),
+    "thickness_tol_mm": (
+        "--thickness-tol-mm",
+        "not determined when the position's uncertainty moves the median thickness by more than this (1 sigma), mm",
+    ),
+    "profile_steps": ("--profile-steps", "positions on the energy profile along the position mode (count)"),
+    "marker_floor_mm": ("--marker-floor-mm", "systematic uncertainty of a marker's depth as the front range, mm"),
+    "rim_px": ("--rim-px", "width of the object rim next to the mount used by the mount cue, pixels"),
+    "iterations": ("--iterations", "outer iterations of the default solver per level (count)"),
+    "levels": ("--levels", "coarse-to-fine levels of the default solver (count, stride 2**k)"),
+    "tol": ("--tol", "relative change of the front range that ends the iterations (dimensionless)"),
+    "paper_lambda": ("--paper-lambda", "weight of the paper solver's neighbour term (eq. 9), mm^-2"),
+    "paper_iterations": ("--paper-iterations", "L-BFGS iterations of the paper solver (count)"),
+    "index_dispersion": (
+        "--index-dispersion", "n_g - n assumed when only one index is estimated (dimensionless; N-BK7 at 850 nm)"
+    ),
+    "noise_correlation_px": ("--noise-correlation-px", "correlation length of the board-point noise, pixels"),
+    "outlier_k": ("--outlier-k", "robust sigmas from the local median beyond which a pixel is an outlier (count)"),
+    "outlier_size_px": ("--outlier-size-px", "odd width of the outlier test's median window, pixels"),
+    "mount_touch_mm": (
+        "--mount-touch-mm", "front pixels this close to the mount plane's closest approach are pinned to it, mm"
+    ),
+    "hole_margin_px": ("--hole-margin-px", "pixels this close to a depth hole are not measured, pixels (0: off)"),
+    "edge_margin_px": (
+        "--edge-margin-px", "pixels this close to another surface or a step's wall are not measured, pixels (0: off)"
+    ),
+    "clip_sigma": (
+        "--clip-sigma", "drop pixels whose excess path is this many sigmas off the local plane (count; 0: off)"
+    ),
+    "scatter_inflation": (
+        "--scatter-inflation", "scale the depth term of the uncertainty by the reduced chi-square when above 1"
+    ),
+    "debias_window": (
+        "--debias-window", "remove the window mean's bias from the measured exit model's gradient and curvature"
+    ),
+}
 
+_CHOICES: dict[str, tuple[str, ...]] = {
+    "solver": get_args(SolverName),
+    "position_cue": get_args(CueName),
+    "exit_direction": get_args(ExitName),
+}
+
+
+def add_solver_options(parser: argparse.ArgumentParser) -> None:
+    """One option per :class:`glassgauge.reconstruct.SolverParams` field (:data:`SOLVER_OPTIONS`), default its default.
+
+    Where each setting acts is in docs/solver.md ("Every setting, from the
+    command line to the code").
+    """
+    group = parser.add_argument_group("solver settings (glassgauge.reconstruct.SolverParams, docs/solver.md)")
+    defaults = SolverParams()
+    for f in dataclasses.fields(SolverParams):
+        option, text = SOLVER_OPTIONS[f.name]
+        default = getattr(defaults, f.name)
+        kwargs: dict[str, object] = {"dest": f"solver_{f.name}", "default": default}
+        if isinstance(default, bool):
+            kwargs["action"] = argparse.BooleanOptionalAction
+        elif f.name in _CHOICES:
+            kwargs["choices"] = _CHOICES[f.name]
+        else:
+            kwargs["type"] = int if isinstance(default, int) else float
+            kwargs["metavar"] = "MM" if f.name.endswith("_mm") else "PX" if f.name.endswith("_px") else "N"
+        suffix = "" if default is None else " (default: %(default)s)"
+        group.add_argument(option, help=text + suffix, **kwargs)  # type: ignore[arg-type]
+
+
+def solver_params_from_args(args: argparse.Namespace) -> SolverParams:
+    """The :class:`SolverParams` of the options of :func:`add_solver_options` (validated there)."""
+    values = {f.name: getattr(args, f"solver_{f.name}") for f in dataclasses.fields(SolverParams)}
+    return SolverParams(**values)
+
+
+def add_measure_options(parser: argparse.ArgumentParser) -> None:
+    """Options that map onto :class:`glassgauge.pipeline.MeasureParams` (solver ones: :func:`add_solver_options`)."""
     parser.add_argument("--out", required=True, type=Path, help="output directory (must not exist)")
     parser.add_argument(
         "--overwrite",
         action="store_true",
         help="replace an existing output directory that glassgauge wrote (its marker file lists every file)",
-    )
-    parser.add_argument(
-        "--solver", choices=("default", "paper"), default="default",
-        help="reconstruction solver (default: %(default)s)",
     )
     parser.add_argument(
         "--patcher", choices=("none", *sorted(METHODS)), default=DEFAULT_PATCHER,
@@ -74,15 +170,6 @@ def add_measure_options(parser: argparse.ArgumentParser) -> None:
         "--tolerance-mm", type=float,
         help="allowed |thickness - nominal|, mm; exit code 1 when any measured area fails",
     )
-    parser.add_argument(
-        "--position-cue", choices=("auto", "mount", "markers", "distance", "data", "none"), default="auto",
-        help="what fixes the object's distance (a plate's thickness never needs it; a wedge's or lens's does)",
-    )
-    parser.add_argument("--front-distance-mm", type=float, help="measured mean front-surface range, mm")
-    parser.add_argument(
-        "--front-distance-std-mm", type=float, default=1.0,
-        help="standard uncertainty of --front-distance-mm, mm (default: %(default)s)",
-    )
     parser.add_argument("--seed", type=int, default=0, help="seed of stochastic stages")
     parser.add_argument("--cnn-steps", type=int, help="Adam steps of the CNN patchers")
     parser.add_argument(
@@ -94,6 +181,7 @@ def add_measure_options(parser: argparse.ArgumentParser) -> None:
         help="do not correct drift and board-plane offsets (they still enter the uncertainty)",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress output")
+    add_solver_options(parser)
 
 
 def add_budget_option(parser: argparse.ArgumentParser) -> None:
@@ -107,11 +195,8 @@ def add_budget_option(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def params_from_args(args: argparse.Namespace) -> Any:
+def params_from_args(args: argparse.Namespace) -> MeasureParams:
     """Build :class:`MeasureParams` from parsed options."""
-    from glassgauge.pipeline import MeasureParams
-    from glassgauge.reconstruct import SolverParams
-
     for option, value in (("--n", args.n), ("--n-group", args.n_group)):
         if value is not None and not (np.isfinite(value) and INDEX_RANGE[0] <= value <= INDEX_RANGE[1]):
             raise GlassgaugeError(
@@ -130,14 +215,8 @@ def params_from_args(args: argparse.Namespace) -> Any:
             raise GlassgaugeError(
                 f"--known-region: expected four integers R0,C0,R1,C1, got {args.known_region!r}"
             ) from exc
-    solver = SolverParams(
-        solver=args.solver,
-        position_cue=args.position_cue,
-        distance_mm=args.front_distance_mm,
-        distance_std_mm=args.front_distance_std_mm,
-    )
     return MeasureParams(
-        solver=solver,
+        solver=solver_params_from_args(args),
         patcher=args.patcher,
         n=args.n,
         n_group=args.n_group,
@@ -153,9 +232,7 @@ def params_from_args(args: argparse.Namespace) -> Any:
     )
 
 
-def _corrections(args: argparse.Namespace) -> Any:
-    from glassgauge.reconstruct.corrections import CorrectionParams
-
+def _corrections(args: argparse.Namespace) -> CorrectionParams | None:
     off = bool(getattr(args, "no_sensor_corrections", False))
     curve = getattr(args, "depth_curve", None)
     if not off and curve is None:
@@ -167,8 +244,6 @@ class StagePrinter:
     """Prints one line per pipeline stage with the time the previous one took."""
 
     def __init__(self, quiet: bool) -> None:
-        import time
-
         self._quiet = quiet
         self._time = time.perf_counter
         self._t0 = self._time()
@@ -193,7 +268,7 @@ class StagePrinter:
 
 def max_pixels_from_args(args: argparse.Namespace) -> int:
     """The reading budget: ``--max-megapixels``, else ``$GLASSGAUGE_MAX_MEGAPIXELS``, else the default."""
-    value: Any = getattr(args, "max_megapixels", None)
+    value: float | None = getattr(args, "max_megapixels", None)
     option = "--max-megapixels"
     if value is None and os.environ.get("GLASSGAUGE_MAX_MEGAPIXELS"):
         option = "GLASSGAUGE_MAX_MEGAPIXELS"
@@ -210,7 +285,7 @@ def max_pixels_from_args(args: argparse.Namespace) -> int:
     return int(value * 1e6)
 
 
-def check_known_thickness(args: argparse.Namespace, capture: Any) -> None:
+def check_known_thickness(args: argparse.Namespace, capture: object) -> None:
     """Refuse ``--known-thickness-mm`` when the capture's material fixes the index (it would be unused)."""
     material = getattr(capture, "material", None)
     if args.known_thickness_mm is None or args.n is not None or args.n_group is not None:
@@ -223,27 +298,21 @@ def check_known_thickness(args: argparse.Namespace, capture: Any) -> None:
         )
 
 
-def check_out_dir(out: Path, overwrite: bool) -> Any:
+def check_out_dir(out: Path, overwrite: bool) -> OutputDir:
     """Check and lock the output directory before any work is done.
 
     Returns the reservation (:class:`glassgauge.outdir.OutputDir`) that
     :func:`write_and_report` writes into; release it when done.
     """
-    from glassgauge.report.outputs import reserve_output
-
     return reserve_output(out, overwrite=overwrite)
 
 
-def write_and_report(measurement: Any, out: Any, overwrite: bool, printer: StagePrinter) -> int:
+def write_and_report(measurement: Measurement, out: OutputDir | Path, overwrite: bool, printer: StagePrinter) -> int:
     """Write every output, print the summary line and the verdict, return the exit code.
 
     ``out`` is the reservation from :func:`check_out_dir` (or a path). The
     exit code is :func:`glassgauge.verdict.decide_verdict` of the summary.
     """
-    from glassgauge.outdir import OutputDir
-    from glassgauge.report import summarize, write_outputs
-    from glassgauge.verdict import Verdict, decide_verdict
-
     printer("report")
     if isinstance(out, OutputDir):
         paths = write_outputs(measurement, out.path, reservation=out)

@@ -18,9 +18,9 @@ start, on the raw data (the paper does not regularise ``B1``, ``B2``).
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
 from glassgauge.errors import GlassgaugeError
 from glassgauge.geometry import dot, fit_plane, unit
@@ -30,6 +30,10 @@ from glassgauge.reconstruct.result import Reconstruction, SolverParams
 from glassgauge.reconstruct.surfaces import thickness_along_normal
 from glassgauge.reconstruct.uncertainty import closed_form_sigma
 
+# torch takes seconds to import: each function loads it on use, so the CLI and the default solver start fast.
+if TYPE_CHECKING:
+    import torch
+
 __all__ = ["paper_energy", "solve_paper"]
 
 #: Gradient tolerance on the mean energy, per unknown (mm^-1).
@@ -37,10 +41,12 @@ _GRAD_TOL = 1e-9
 
 
 def _t(a: np.ndarray) -> torch.Tensor:
+    import torch
     return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float64))
 
 
 def _unit(a: torch.Tensor) -> torch.Tensor:
+    import torch
     return a / torch.linalg.vector_norm(a, dim=-1, keepdim=True).clamp_min(1e-300)
 
 
@@ -48,6 +54,7 @@ def _front_range(
     t: torch.Tensor, v1: torch.Tensor, b1: torch.Tensor, v2: torch.Tensor, d: torch.Tensor, n_g: float
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Corrected eq. 7 (minus root, stable form); returns s, A2 and the feasible mask."""
+    import torch
     a2 = b1 - t[..., None] * v2
     ell = d - t
     n2 = n_g * n_g
@@ -94,6 +101,7 @@ def paper_energy(
     Tensor, scalar
         ``J`` divided by the number of masked pixels.
     """
+    import torch
     s, a2, ok = _front_range(t, v1, b1, v2, d, n_g)
     ok = ok & mask
     a1 = s[..., None] * v1
@@ -140,6 +148,7 @@ def solve_paper(lp: LightPaths, n: float, n_group: float, params: SolverParams) 
         ``converged`` is False when L-BFGS stopped (iteration limit or failed
         line search) with the gradient above tolerance.
     """
+    import torch
     t_start = time.perf_counter()
     mask_np = lp.valid
     if not mask_np.any():
