@@ -8,7 +8,7 @@ Data flow of :func:`glassgauge.pipeline.measure` (docs/architecture.md)::
          calibration            (patterns.calibrate_board per board position)
       -> light paths            reconstruct.LightPaths (V1, B_k, V2, D per pixel)
       -> fill                   reconstruct.fill_light_paths (excess path E = D - B1.V1, patching.fill)
-      -> solve                  reconstruct.reconstruct, pipeline.choose_fill (re-solve policy)
+      -> solve                  reconstruct.reconstruct, reconstruct.choose_fill (re-solve policy)
       -> thickness and          reconstruct.Reconstruction
          uncertainty
       -> report                 measurement.Measurement, report.write_outputs
