@@ -231,3 +231,22 @@ def test_summary_carries_an_undetermined_thickness_to_the_verdict():
     assert summary["not_determined_reason"] == "put a mount in view"
     assert decide_verdict(summary).exit_code == ExitCode.NOT_DETERMINED
     assert summarize(make_plate_measurement())["thickness_determined"] is True
+
+
+# ----------------------------------------------------------------------------- paper solver
+def test_paper_solver_reports_a_wedge_not_determined_and_a_plate_determined():
+    # The paper's energy has no cue: on a wedge the position moves the thickness, and the
+    # uncertainty must hold that move; on a plate the thickness does not depend on it.
+    paper = SolverParams(solver="paper", paper_iterations=60)
+    lp, truth = light_paths(wedge_scene(), rng=np.random.default_rng(11), sigma_d=0.3, sigma_b=0.3)
+    rec = reconstruct(lp, MAT, paper)
+    assert rec.solver == "paper" and not rec.position_determined
+    assert not rec.thickness_determined
+    for word in ("mount", "--front-distance-mm", "markers", "--solver default"):
+        assert word in rec.not_determined_reason
+    assert rec.extra["position_thickness_sigma_median_mm"] > paper.thickness_tol_mm
+    cov, _ = _coverage(rec, truth)
+    assert cov > 0.9
+    plate, _ = light_paths(plate_scene())
+    rec_plate = reconstruct(plate, MAT, replace(paper, window=1))
+    assert rec_plate.thickness_determined and rec_plate.not_determined_reason == ""

@@ -53,8 +53,8 @@ from glassgauge.reconstruct.surfaces import integrate_log_range, thickness_along
 from glassgauge.reconstruct.uncertainty import closed_form_sigma, measured_sigma
 
 __all__ = [
-    "SmoothedData", "choose_exit_model", "clean_mask", "closed_form_sigma", "fit_plane",
-    "position_thickness_sigma", "profile_position", "smooth_data", "solve_default",
+    "SmoothedData", "choose_exit_model", "clean_mask", "closed_form_sigma", "feasible_range", "fit_plane",
+    "not_determined_reason", "position_thickness_sigma", "profile_position", "smooth_data", "solve_default",
 ]
 
 
@@ -152,7 +152,7 @@ def _measured_front(
         # No external cue: the energy's profile along the mode fixes (or bounds) the mean range.
         g = geo.stride(coarse)
         s, target, std, bounded = profile_position(g, s, n, n_group, params, coarse)
-        lo, hi = _feasible_range(g, s, n_group)
+        lo, hi = feasible_range(g, s, n_group)
         if cue.source != "data" or bounded or std >= params.position_tol_mm:
             # Nothing claims the position: it may lie anywhere in the physically possible interval.
             std, bounded, ends = (hi - lo) / np.sqrt(12.0), True, (lo, hi)
@@ -177,7 +177,7 @@ def _measured_front(
     )
 
 
-def _feasible_range(geo: FrontGeometry, s: F64, n_group: float) -> tuple[float, float]:
+def feasible_range(geo: FrontGeometry, s: F64, n_group: float) -> tuple[float, float]:
     """Mean front ranges (the mode ``s -> c s``) at which most pixels keep a physical path.
 
     At least 90 % of the pixels, or, where no position reaches that (pixels
@@ -257,7 +257,7 @@ def profile_position(
     mean_range_mm, std_mm : float
     bounded : bool
     """
-    lo, hi = _feasible_range(geo, s, n_group)
+    lo, hi = feasible_range(geo, s, n_group)
     bound_std = (hi - lo) / np.sqrt(12.0)
     if hi - lo < 1e-6:
         # A single feasible position: the grid's spacing is all that is known of it.
@@ -352,13 +352,14 @@ def _measured_thickness(s: F64, data: SmoothedData, mask: Mask, n: float, n_grou
 
 def position_thickness_sigma(
     s: F64, data: SmoothedData, mask: Mask, n: float, n_group: float, std_mm: float,
-    *, ends_mm: tuple[float, float] | None = None, bounded: bool = False,
+    *, ends_mm: tuple[float, float] | None = None, bounded: bool = False, reference_mm: F64 | None = None,
 ) -> F64:
     """Thickness uncertainty from the position mode's own uncertainty (measured exit).
 
     The mode scales every range, ``s -> s m / mean(s)``; the measured model's
     thickness at the interval's ends (``mean(s) +- std_mm``, or ``ends_mm``)
-    gives the sigma as in :func:`_spread`.
+    gives the sigma as in :func:`_spread`, about ``reference_mm`` (the
+    thickness reported; default the measured model's at ``s``).
     """
     mean = float(np.nanmean(s[mask]))
     if ends_mm is None:
@@ -367,7 +368,8 @@ def position_thickness_sigma(
         ends_mm = (max(mean - std_mm, 1e-3), mean + std_mm)
     t_lo = _measured_thickness(s * (ends_mm[0] / mean), data, mask, n, n_group)
     t_hi = _measured_thickness(s * (ends_mm[1] / mean), data, mask, n, n_group)
-    return _spread(t_lo, _measured_thickness(s, data, mask, n, n_group), t_hi, bounded)
+    t_0 = _measured_thickness(s, data, mask, n, n_group) if reference_mm is None else reference_mm
+    return _spread(t_lo, t_0, t_hi, bounded)
 
 
 def _surfaces(
@@ -405,6 +407,16 @@ def _data_sigma(
     return np.where(np.isfinite(sigma_m), sigma_m, sigma_cf)
 
 
+def not_determined_reason(std_mm: float, moved_mm: float, solver_note: str = "") -> str:
+    """Why a thickness is not determined (the position moves it) and what would fix it, for the user."""
+    return (
+        f"the exit direction is measured (wedge or lens) and nothing fixes the object's distance along the "
+        f"rays (+-{std_mm:.0f} mm), which moves the thickness by {moved_mm:.2f} mm (1 sigma){solver_note}; put a "
+        "mount in view, give a measured front distance (--front-distance-mm) or stick front-surface markers on "
+        "the glass"
+    )
+
+
 def _determination(
     front: _Front, cue: PositionCue, exit_name: ExitName, pos_sigma: F64, valid: Mask, params: SolverParams,
 ) -> tuple[str, bool, float, bool, str]:
@@ -422,12 +434,7 @@ def _determination(
     moved = float(np.median(shift)) if shift.size else 0.0
     lost = int((valid & ~np.isfinite(pos_sigma)).sum())
     if exit_name == "measured" and (moved > params.thickness_tol_mm or lost > 0.5 * max(int(valid.sum()), 1)):
-        why = (
-            f"the exit direction is measured (wedge or lens) and nothing fixes the object's distance along the "
-            f"rays (+-{std:.0f} mm), which moves the thickness by {moved:.2f} mm (1 sigma); put a mount in view, "
-            "give a measured front distance (--front-distance-mm) or stick front-surface markers on the glass"
-        )
-        return source, determined, std, False, why
+        return source, determined, std, False, not_determined_reason(std, moved)
     return source, determined, std, True, ""
 
 

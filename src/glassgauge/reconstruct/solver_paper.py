@@ -25,10 +25,13 @@ import numpy as np
 from glassgauge.errors import GlassgaugeError
 from glassgauge.geometry import dot, fit_plane, unit
 from glassgauge.reconstruct.closed_form import plate_closed_form
+from glassgauge.reconstruct.front import FrontGeometry
 from glassgauge.reconstruct.paths import LightPaths
 from glassgauge.reconstruct.result import Reconstruction, SolverParams
+from glassgauge.reconstruct.smoothing import choose_exit_model, smooth_data
+from glassgauge.reconstruct.solver_default import feasible_range, not_determined_reason, position_thickness_sigma
 from glassgauge.reconstruct.surfaces import thickness_along_normal
-from glassgauge.reconstruct.uncertainty import closed_form_sigma
+from glassgauge.reconstruct.uncertainty import closed_form_sigma, measured_sigma
 
 # torch takes seconds to import: each function loads it on use, so the CLI and the default solver start fast.
 if TYPE_CHECKING:
@@ -135,32 +138,62 @@ def _normals_and_thickness(
     return fn, bn, thickness_along_normal(a1, fn, a2, bn, valid)
 
 
-def solve_paper(lp: LightPaths, n: float, n_group: float, params: SolverParams) -> Reconstruction:
-    """Reconstruct with the paper's method (module docstring).
+def position_spread(
+    lp: LightPaths, s: np.ndarray, thickness_mm: np.ndarray, valid: np.ndarray, n: float, n_group: float,
+    params: SolverParams,
+) -> tuple[np.ndarray, np.ndarray, str]:
+    """Thickness sigmas of the paper solver's position and of its per-pixel noise, and why not determined.
 
-    The constant start is half the median board distance left after the
-    closed-form in-glass length, ``t0 = median(p - w) / 2``; the paper gives
-    none. Converged means max |dJ/dt| <= 1e-9 mm^-1 at the end.
-
-    Returns
-    -------
-    Reconstruction
-        ``converged`` is False when L-BFGS stopped (iteration limit or failed
-        line search) with the gradient above tolerance.
+    The paper's energy has the default solver's weak position mode: on a
+    plane-parallel object the thickness does not depend on it, on a wedge or
+    lens it does, and nothing but the normal consistency fixes it (the paper
+    solver uses no cue). Where the default solver's test finds the exit
+    direction significant (``smoothing.choose_exit_model``), the measured
+    model's thickness at the ends of the physically possible interval of
+    mean front ranges (``solver_default.feasible_range``) bounds it
+    (``solver_default.position_thickness_sigma``: the largest distance of
+    those ends from the reported ``thickness_mm`` over 1.96, so that the 95 %
+    interval holds the thickness of every possible position); above ``thickness_tol_mm`` (median, 1 sigma), or with half
+    the pixels without a path at an end, the thickness is not determined
+    ("" when it is). The noise term is the measured model's linearised
+    sigma on each pixel's own data (``uncertainty.measured_sigma``), which
+    the plate closed form's sigma underestimates on a wedge or lens.
     """
+    data = smooth_data(lp, n, n_group, params)
+    exit_name, data = choose_exit_model(data, lp, params)
+    mask = valid & data.mask & np.isfinite(s)
+    if exit_name != "measured" or int(mask.sum()) < 4:
+        return np.zeros(s.shape), np.zeros(s.shape), ""
+    # The paper's thickness comes from each pixel's own V2: its noise is the measured model's on raw data.
+    k = lp.board_mm.shape[0] - 1
+    noise = measured_sigma(
+        s, lp.rays, lp.board1_mm, lp.exit_dir, lp.path_mm, n, n_group,
+        np.linalg.norm(lp.board_mm[k] - lp.board1_mm, axis=-1), data.board_normal,
+        var_path_mm2=lp.sigma_path_mm**2, var_b1_mm2=lp.sigma_board_mm[0] ** 2,
+        var_b2_mm2=lp.sigma_board_mm[k] ** 2, floor_mm=lp.sigma_board_floor_mm, refined=valid,
+    )
+    cf = plate_closed_form(data.rays, data.board1_mm, data.path_mm, n, n_group)
+    geo = FrontGeometry(data.rays, data.board1_mm, data.exit_dir, data.path_mm, cf, mask)
+    lo, hi = feasible_range(geo, s, n_group)
+    sigma = position_thickness_sigma(
+        s, data, mask, n, n_group, float("nan"), ends_mm=(lo, hi), bounded=True, reference_mm=thickness_mm
+    )
+    sigma = np.where(valid & ~mask, np.nan, sigma)
+    shift = sigma[valid & np.isfinite(sigma)]
+    moved = float(np.median(shift)) if shift.size else 0.0
+    lost = int((valid & ~np.isfinite(sigma)).sum())
+    if moved > params.thickness_tol_mm or lost > 0.5 * max(int(valid.sum()), 1):
+        note = "; the paper solver uses no position cue: use --solver default with one"
+        return sigma, noise, not_determined_reason((hi - lo) / np.sqrt(12.0), moved, note)
+    return sigma, noise, ""
+
+
+def _minimise(
+    v1n: np.ndarray, b1n: np.ndarray, v2n: np.ndarray, dn: np.ndarray, mask_np: np.ndarray, t0: float,
+    n: float, n_group: float, params: SolverParams,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, tuple[int, float, float, float]]:
+    """L-BFGS on ``J(t)`` from the constant ``t0``: ``t``, ``s``, ``A2``, feasible, (iterations, J0, J, max |dJ/dt|)."""
     import torch
-    t_start = time.perf_counter()
-    mask_np = lp.valid
-    if not mask_np.any():
-        raise GlassgaugeError("paper solver: no valid pixel in the light paths")
-    v1n, b1n, v2n = lp.rays, lp.board1_mm, lp.exit_dir
-    dn = np.where(mask_np, lp.path_mm, 0.0)
-    p = np.einsum("...i,...i->...", b1n, v1n)
-    cf = plate_closed_form(v1n, b1n, lp.path_mm, n, n_group)
-    w_along = cf.inglass_mm * np.abs(np.einsum("...i,...i->...", cf.direction, v1n))
-    start = p - w_along
-    good = mask_np & np.isfinite(start)
-    t0 = 0.5 * float(np.median(start[good])) if good.any() else 0.5 * float(np.median(p[mask_np]))
     v1 = _t(v1n)
     b1 = _t(np.where(mask_np[..., None], b1n, 0.0))
     v2 = _t(np.where(mask_np[..., None], v2n, v1n))
@@ -187,12 +220,39 @@ def solve_paper(lp: LightPaths, n: float, n_group: float, params: SolverParams) 
     grad_max = float(t.grad.abs().max()) if t.grad is not None else float("inf")
     with torch.no_grad():
         s, a2, ok = _front_range(t, v1, b1, v2, d, n_group)
+    return t.detach().numpy(), s.numpy(), a2.numpy(), ok.numpy(), (n_iter, energy0, energy, grad_max)
+
+
+def solve_paper(lp: LightPaths, n: float, n_group: float, params: SolverParams) -> Reconstruction:
+    """Reconstruct with the paper's method (module docstring).
+
+    The constant start is half the median board distance left after the
+    closed-form in-glass length, ``t0 = median(p - w) / 2``; the paper gives
+    none. Converged means max |dJ/dt| <= 1e-9 mm^-1 at the end.
+
+    Returns
+    -------
+    Reconstruction
+        ``converged`` is False when L-BFGS stopped (iteration limit or failed
+        line search) with the gradient above tolerance.
+    """
+    t_start = time.perf_counter()
+    mask_np = lp.valid
+    if not mask_np.any():
+        raise GlassgaugeError("paper solver: no valid pixel in the light paths")
+    v1n, b1n, v2n = lp.rays, lp.board1_mm, lp.exit_dir
+    dn = np.where(mask_np, lp.path_mm, 0.0)
+    p = np.einsum("...i,...i->...", b1n, v1n)
+    cf = plate_closed_form(v1n, b1n, lp.path_mm, n, n_group)
+    w_along = cf.inglass_mm * np.abs(np.einsum("...i,...i->...", cf.direction, v1n))
+    start = p - w_along
+    good = mask_np & np.isfinite(start)
+    t0 = 0.5 * float(np.median(start[good])) if good.any() else 0.5 * float(np.median(p[mask_np]))
+    t_np, s_np, a2_np, ok_np, stats = _minimise(v1n, b1n, v2n, dn, mask_np, t0, n, n_group, params)
+    n_iter, energy0, energy, grad_max = stats
     # L-BFGS also stops on a failed line search: only a small gradient is convergence.
     converged = grad_max <= _GRAD_TOL
-    t_np = t.detach().numpy()
-    s_np = s.numpy()
-    a2_np = a2.numpy()
-    valid = mask_np & ok.numpy() & np.isfinite(s_np) & (t_np > 0)
+    valid = mask_np & ok_np & np.isfinite(s_np) & (t_np > 0)
     a1_np = s_np[..., None] * v1n
     fn, bn, thickness = _normals_and_thickness(a1_np, a2_np, v1n, v2n, n, valid)
     valid &= np.isfinite(thickness)
@@ -203,12 +263,16 @@ def solve_paper(lp: LightPaths, n: float, n_group: float, params: SolverParams) 
         var_path_mm2=lp.sigma_path_mm**2, var_board_mm2=lp.sigma_board_mm[0] ** 2,
         board_normal=normal, floor_mm=lp.sigma_board_floor_mm,
     )
+    pos_sigma, noise, why = position_spread(lp, s_np, thickness, valid, n, n_group, params)
+    sigma = np.sqrt(sigma**2 + np.nan_to_num(pos_sigma, nan=0.0) ** 2 + np.nan_to_num(noise, nan=0.0) ** 2)
     msg = f"paper solver: L-BFGS {n_iter} iteration(s), energy {energy0:.3g} -> {energy:.3g}"
     if not converged:
         msg += (
             f"; stopped (paper_iterations={params.paper_iterations}) before the gradient "
             f"tolerance: max |dJ/dt| = {grad_max:.2g} > {_GRAD_TOL:g}"
         )
+    if why:
+        msg += f"; thickness not determined: {why}"
     return Reconstruction(
         front_mm=a1_np,
         back_mm=a2_np,
@@ -228,5 +292,8 @@ def solve_paper(lp: LightPaths, n: float, n_group: float, params: SolverParams) 
         solver="paper",
         iterations=n_iter,
         extra={"energy_start": energy0, "energy": energy, "t0_mm": t0,
+               "position_thickness_sigma_median_mm": float(np.nanmedian(pos_sigma[valid])) if valid.any() else 0.0,
                "timings": {"total_s": time.perf_counter() - t_start}},
+        thickness_determined=not why,
+        not_determined_reason=why,
     )
