@@ -20,6 +20,7 @@ iterations is off by about 0.06 px at the Kinect v2 corners.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -330,8 +331,16 @@ def pixels_to_rays(uv: ArrayLike, intr: Intrinsics) -> F64:
 
 
 def pixel_rays(intr: Intrinsics) -> F64:
-    """Unit viewing rays of every pixel, shape ``(H, W, 3)``."""
-    return pixels_to_rays(pixel_grid(intr), intr)
+    """Unit viewing rays of every pixel, shape ``(H, W, 3)`` (a fresh copy of the camera's cached rays)."""
+    return _cached_rays(intr).copy()
+
+
+@functools.lru_cache(maxsize=8)
+def _cached_rays(intr: Intrinsics) -> F64:
+    # The Newton undistortion of a full frame is costly and a measurement asks for the same rays ~30 times.
+    rays = pixels_to_rays(pixel_grid(intr), intr)
+    rays.flags.writeable = False
+    return rays
 
 
 def project_points(points_mm: ArrayLike, intr: Intrinsics) -> F64:
@@ -368,7 +377,7 @@ def ray_norm_factor(intr: Intrinsics) -> F64:
         ``D / z`` for a point seen straight along the pixel's ray, >= 1.
     """
     # |(x_u, y_u, 1)| is the reciprocal of the unit ray's z component.
-    return 1.0 / pixel_rays(intr)[..., 2]
+    return 1.0 / _cached_rays(intr)[..., 2]
 
 
 def _check_image(arr: ArrayLike, intr: Intrinsics, name: str) -> NDArray[np.floating]:

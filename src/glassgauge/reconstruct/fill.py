@@ -258,7 +258,7 @@ def _fill_board_points(board_mm: F64, rays: F64, missing: Mask, fill_map: Callab
     Every board point of one position lies on that board's plane
     ``N . B = c`` (fitted by least squares to the decoded points). The lateral
     offset ``O = B - (B . V1) V1`` of the exit ray is smooth over the object,
-    so it is filled per coordinate; then ``B = O + lam V1`` with
+    so its x and y are filled (``O . V1 = 0`` gives its z); then ``B = O + lam V1`` with
     ``lam = (c - N . O) / (N . V1)``, the intersection with the plane.
     """
     finite = np.isfinite(board_mm).all(axis=-1)
@@ -267,8 +267,10 @@ def _fill_board_points(board_mm: F64, rays: F64, missing: Mask, fill_map: Callab
     normal = np.linalg.svd(pts - centre, full_matrices=False)[2][-1]
     along = np.einsum("...i,...i->...", board_mm, rays)
     offset = board_mm - along[..., None] * rays
-    for axis in range(3):
+    for axis in range(2):
         offset[..., axis] = fill_map(np.where(finite, offset[..., axis], np.nan))
+    # O is perpendicular to V1 (V1_z > 0 for every camera ray): its z follows from x and y, one fill fewer.
+    offset[..., 2] = -(offset[..., 0] * rays[..., 0] + offset[..., 1] * rays[..., 1]) / rays[..., 2]
     lam = (normal @ centre - offset @ normal) / (rays @ normal)
     out = np.array(board_mm, dtype=np.float64)
     out[missing] = (offset + lam[..., None] * rays)[missing]
