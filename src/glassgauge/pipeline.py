@@ -33,7 +33,6 @@ from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import ndimage
 
 from glassgauge import __version__
 from glassgauge.camera import path_to_zdepth
@@ -42,7 +41,7 @@ from glassgauge.errors import GlassgaugeError
 from glassgauge.materials import get_material
 from glassgauge.measurement import Measurement
 from glassgauge.patching import CNN_METHODS, METHODS, DipParams
-from glassgauge.patterns import BoardDecode, decode_board
+from glassgauge.patterns import decode_board
 from glassgauge.reconstruct import (
     FilledPaths,
     FillParams,
@@ -50,7 +49,6 @@ from glassgauge.reconstruct import (
     Reconstruction,
     SolverParams,
     depth_stack_to_path,
-    detect_markers,
     fill_light_paths,
     light_paths_from_capture,
     reconstruct,
@@ -273,10 +271,16 @@ def measure(
         depth_before = np.asarray(path_to_zdepth(path_mm, intr), dtype=np.float64)
     with timer.stage("holes"):
         holes = find_holes(capture, depth_before)
+        path_holes = np.where(holes, np.nan, path_mm)
     with timer.stage("light_paths"):
         object_decoded = [decode_board(pos.object.ir, capture.board) for pos in capture.positions]
-        paths, holes = _light_paths(capture, params, path_mm, sigma_mm, holes, object_decoded)
-    path_holes = np.where(holes, np.nan, path_mm)
+        paths = light_paths_from_capture(
+            capture,
+            object_path_mm=path_holes,
+            object_sigma_mm=sigma_mm,
+            object_decoded=object_decoded,
+            reference_residual_sigma_px=_residual_sigma_px(params, intr.width),
+        )
     guide_ir = white_ir(capture, "object")
     fill_params = params.fill_params(progress)
     with timer.stage("patching"):
@@ -320,64 +324,6 @@ def measure(
         source=source,
         versions={"glassgauge": __version__},
     )
-
-
-def _light_paths(
-    capture: CaptureSet,
-    params: MeasureParams,
-    path_mm: F64,
-    sigma_mm: F64,
-    holes: Mask,
-    object_decoded: list[BoardDecode],
-) -> tuple[LightPaths, Mask]:
-    """The light-paths stage, and the holes without the front-surface markers it found.
-
-    A matte marker is brighter than the board under every pattern, as a glare
-    is, so the holes stage flags it (and its blurred ring), and the light
-    paths then see no glass around it; but its depth is the sticker's own
-    range, which the marker cue needs. Markers found on the unholed depth
-    (:func:`_marker_candidates`) leave the holes with their ring, and the
-    light paths are built again.
-    """
-
-    def build(mask: Mask) -> LightPaths:
-        return light_paths_from_capture(
-            capture,
-            object_path_mm=np.where(mask, np.nan, path_mm),
-            object_sigma_mm=sigma_mm,
-            object_decoded=object_decoded,
-            reference_residual_sigma_px=_residual_sigma_px(params, capture.sensor.intrinsics.width),
-        )
-
-    paths = build(holes)
-    markers = paths.markers
-    if markers is None or not markers.any():
-        markers = _marker_candidates(capture, path_mm, paths, holes)
-    if not (holes & markers).any():
-        return paths, holes
-    grow = max(1, round(SPECULAR_DILATE_PX_AT_512 * capture.sensor.intrinsics.width / 512))
-    # The glare test's growth around a marker is the sticker's blur, which the solver's edge margin drops.
-    holes = holes & ~ndimage.binary_dilation(markers, iterations=grow)
-    return replace(build(holes), markers=markers), holes
-
-
-def _marker_candidates(capture: CaptureSet, path_mm: F64, paths: LightPaths, holes: Mask) -> Mask:
-    """Markers on the unholed depth (``detect_markers``), the holes counted as glass around them.
-
-    Around a bright sticker the glare test flags a ring (the sticker's blur
-    and its growth), so the ring test of ``detect_markers`` sees holes where
-    the glass is; the board beside the object is not flagged (noise-aware
-    test), and a blob that reads nearer than the board and touches saturated
-    IR (a real glare) is still refused.
-    """
-    if not paths.valid.any():
-        return np.zeros(holes.shape, dtype=bool)
-    reference_mm, _, _ = depth_stack_to_path(capture.positions[0].reference.depth_mm, capture.sensor)
-    glass = paths.valid | holes
-    saturation = capture.sensor.ir_saturation
-    ir = np.asarray(capture.positions[0].object.ir, dtype=np.float64)
-    glare = (ir >= 0.99 * float(65535.0 if saturation is None else saturation)).any(axis=0)
-    return detect_markers(path_mm, reference_mm, glass, exclude=glare)
 
 
 def _combine_uncertainty(
