@@ -20,15 +20,15 @@ import json
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import tifffile
+from numpy.typing import NDArray
 
 from glassgauge.measurement import Measurement
 from glassgauge.report.coverage import REASONS
 from glassgauge.report.inspection import InspectionView
-from glassgauge.report.summary import json_safe
+from glassgauge.report.summary import json_safe, sample_points_of
 
 __all__ = ["EXPORT_FILES", "grid_rows", "write_exports"]
 
@@ -45,10 +45,11 @@ EXPORT_FILES: dict[str, str] = {
 GRID_MAX_SIDE = 64
 
 
-def _num(value: Any, digits: int = 4) -> str:
-    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+def _num(value: float | NDArray[np.float64] | None, digits: int = 4) -> str:
+    if value is None:
         return ""
-    return f"{float(value):.{digits}f}"
+    number = float(value)
+    return f"{number:.{digits}f}" if math.isfinite(number) else ""
 
 
 def _write_csv(path: Path, header: Sequence[str], rows: Sequence[Sequence[str]]) -> None:
@@ -87,9 +88,9 @@ def grid_rows(m: Measurement, view: InspectionView, max_side: int = GRID_MAX_SID
     return b, rows
 
 
-def write_exports(m: Measurement, summary: Mapping[str, Any], view: InspectionView, out_dir: Path) -> None:
+def write_exports(m: Measurement, summary: Mapping[str, object], view: InspectionView, out_dir: Path) -> None:
     """Write the files of :data:`EXPORT_FILES` into ``out_dir`` (an existing directory)."""
-    points = summary.get("sample_points") or []
+    points = sample_points_of(summary)
     rows = []
     for j, p in enumerate(points):
         s, t = view.mapping.to_mm(p["row"], p["col"]) if view.mapping is not None else (None, None)

@@ -11,9 +11,9 @@ failing pixels, and the crop of the object with its pixel-to-mm mapping
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -28,6 +28,7 @@ from glassgauge.verdict import VerdictResult, decide_verdict
 __all__ = ["Extreme", "InspectionView", "inspect_measurement"]
 
 F64 = NDArray[np.float64]
+_Scalar = TypeVar("_Scalar", bound=np.generic)
 
 
 @dataclass(frozen=True)
@@ -65,13 +66,15 @@ class InspectionView:
     tolerance_mm: float | None
     object_area_mm2: float | None
 
-    def crop(self, data: Any) -> Any:
+    def crop(self, data: NDArray[_Scalar]) -> NDArray[_Scalar]:
         """The object's crop of a full-frame map."""
         r0, c0, r1, c1 = self.box
         return np.asarray(data)[r0:r1, c0:c1]
 
 
-def _extreme(thickness: F64, measured: NDArray[np.bool_], mapping: PlateMapping | None, pick: Any) -> Extreme | None:
+def _extreme(
+    thickness: F64, measured: NDArray[np.bool_], mapping: PlateMapping | None, pick: Callable[[F64], np.intp]
+) -> Extreme | None:
     if not measured.any():
         return None
     flat = np.where(measured, thickness, np.nan)
@@ -82,7 +85,7 @@ def _extreme(thickness: F64, measured: NDArray[np.bool_], mapping: PlateMapping 
     )
 
 
-def inspect_measurement(m: Measurement, summary: Mapping[str, Any]) -> InspectionView:
+def inspect_measurement(m: Measurement, summary: Mapping[str, object]) -> InspectionView:
     """Compute the inspection view of a measurement and its summary."""
     measured = m.measured
     thickness = np.where(measured, m.thickness_mm, np.nan)

@@ -19,11 +19,10 @@ lateral scale is arbitrary too and no mapping is given (maps stay in pixels).
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from glassgauge.errors import GlassgaugeError
 from glassgauge.measurement import Measurement
@@ -70,7 +69,7 @@ class PlateMapping:
             raise GlassgaugeError(f"PlateMapping.matrix: expected a finite (3, 3) array, got {matrix.shape}")
         object.__setattr__(self, "matrix", matrix)
 
-    def to_mm(self, rows: Any, cols: Any) -> tuple[F64, F64]:
+    def to_mm(self, rows: ArrayLike, cols: ArrayLike) -> tuple[F64, F64]:
         """Plate-plane ``(s, t)`` in mm of pixel coordinates (rows, cols)."""
         r = np.asarray(rows, dtype=np.float64)
         c = np.asarray(cols, dtype=np.float64)
@@ -78,7 +77,7 @@ class PlateMapping:
         w = h[2, 0] * c + h[2, 1] * r + h[2, 2]
         return (h[0, 0] * c + h[0, 1] * r + h[0, 2]) / w, (h[1, 0] * c + h[1, 1] * r + h[1, 2]) / w
 
-    def pixel_area_mm2(self, rows: Any, cols: Any) -> F64:
+    def pixel_area_mm2(self, rows: ArrayLike, cols: ArrayLike) -> F64:
         """Plate-plane area of the pixels (rows, cols), mm^2, from their corners' images."""
         r = np.asarray(rows, dtype=np.float64)
         c = np.asarray(cols, dtype=np.float64)
@@ -95,7 +94,7 @@ class PlateMapping:
         rows, cols = np.nonzero(mask)
         return float(self.pixel_area_mm2(rows, cols).sum())
 
-    def to_json(self) -> dict[str, Any]:
+    def to_json(self) -> dict[str, object]:
         """The mapping as plain JSON types (the exports' sidecar)."""
         return {
             "frame": (

@@ -33,9 +33,10 @@ import math
 import platform
 from collections.abc import Mapping
 from importlib.metadata import PackageNotFoundError, version
-from typing import Any
+from typing import NotRequired, TypedDict
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy import ndimage
 
 from glassgauge import __version__
@@ -51,7 +52,15 @@ from glassgauge.metrics import (
     tolerance_check,
 )
 
-__all__ = ["SCHEMA", "json_safe", "software_versions", "summarize", "summary_to_json"]
+__all__ = [
+    "SCHEMA",
+    "SamplePoint",
+    "json_safe",
+    "sample_points_of",
+    "software_versions",
+    "summarize",
+    "summary_to_json",
+]
 
 #: Identifier written as ``summary["schema"]``; bump on incompatible changes.
 SCHEMA = "glassgauge.summary/1"
@@ -73,6 +82,44 @@ SAMPLE_POINTS_K = 10
 SAMPLE_POINTS_WINDOW = 5
 
 
+class SamplePoint(TypedDict):
+    """One entry of ``summary["sample_points"]``: the pixel, the window mean and the truth there."""
+
+    row: int
+    col: int
+    thickness_mm: float | None
+    truth_mm: NotRequired[float | None]
+
+
+def sample_points_of(summary: Mapping[str, object]) -> list[SamplePoint]:
+    """The ``sample_points`` of a summary, checked: each with an integer ``row`` and ``col``.
+
+    A summary without them gives an empty list.
+    """
+    points = summary.get("sample_points") or []
+    if not isinstance(points, list):
+        raise GlassgaugeError(f"summary.sample_points: expected a list, got {type(points).__name__}")
+    checked: list[SamplePoint] = []
+    for j, p in enumerate(points):
+        if not isinstance(p, Mapping) or not all(_is_int(p.get(k)) for k in ("row", "col")):
+            raise GlassgaugeError(f"summary.sample_points[{j}]: expected a mapping with integer row and col, got {p!r}")
+        point: SamplePoint = {
+            "row": int(p["row"]), "col": int(p["col"]), "thickness_mm": _number_or_none(p.get("thickness_mm"))
+        }
+        if "truth_mm" in p:
+            point["truth_mm"] = _number_or_none(p["truth_mm"])
+        checked.append(point)
+    return checked
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, int | np.integer) and not isinstance(value, bool)
+
+
+def _number_or_none(value: object) -> float | None:
+    return float(value) if isinstance(value, int | float | np.number) and not isinstance(value, bool) else None
+
+
 def software_versions() -> dict[str, str]:
     """Versions of Python, glassgauge and the installed dependencies.
 
@@ -87,7 +134,7 @@ def software_versions() -> dict[str, str]:
     return versions
 
 
-def json_safe(value: Any) -> Any:
+def json_safe(value: object) -> object:
     """Recursively convert to plain JSON types; non-finite floats become None.
 
     Mappings become dicts with string keys, sequences and arrays lists, numpy
@@ -103,7 +150,7 @@ def json_safe(value: Any) -> Any:
         number = float(value)
         return number if math.isfinite(number) else None
     if isinstance(value, Mapping):
-        return {str(k): json_safe(v) for k, v in value.items()}
+        return _json_dict(value)
     if isinstance(value, np.ndarray):
         return [json_safe(v) for v in value.tolist()]
     if isinstance(value, list | tuple):
@@ -111,12 +158,16 @@ def json_safe(value: Any) -> Any:
     raise GlassgaugeError(f"summary: cannot store a {type(value).__name__} in JSON: {value!r}")
 
 
-def summary_to_json(summary: Mapping[str, Any]) -> str:
+def _json_dict(mapping: Mapping[str, object]) -> dict[str, object]:
+    return {str(k): json_safe(v) for k, v in mapping.items()}
+
+
+def summary_to_json(summary: Mapping[str, object]) -> str:
     """Strict JSON text of a summary (``NaN`` is never written)."""
     return json.dumps(json_safe(summary), indent=2, allow_nan=False) + "\n"
 
 
-def _area_mm2(m: Measurement, where: np.ndarray) -> float:
+def _area_mm2(m: Measurement, where: NDArray[np.bool_]) -> float:
     if not where.any():
         return 0.0
     if not m.position_determined:
@@ -129,7 +180,7 @@ def _area_mm2(m: Measurement, where: np.ndarray) -> float:
     return float(area[use].mean() * where.sum())
 
 
-def summarize(m: Measurement) -> dict[str, Any]:
+def summarize(m: Measurement) -> dict[str, object]:
     """JSON-safe summary of a measurement (module docstring lists the keys).
 
     Thickness statistics are over the measured pixels
@@ -152,12 +203,29 @@ def summarize(m: Measurement) -> dict[str, Any]:
     dict
         Plain JSON types only; NaN is ``None``.
     """
+    out: dict[str, object] = {
+        "schema": SCHEMA,
+        "source": m.source,
+        "image_shape": list(m.shape),
+        **_thickness_statistics(m),
+        **_method(m),
+        **_inputs_and_run(m),
+    }
+    reference = m.reference_mm
+    if reference is not None:
+        out["nominal_mm"] = reference
+        out["nominal_source"] = "given" if m.nominal_mm is not None else "ground_truth_median"
+    out["sample_points"] = _sample_points(m, m.truth_region)
+    out.update(_truth_errors(m))
+    out.update(_tolerance(m))
+    return _json_dict(out)
+
+
+def _thickness_statistics(m: Measurement) -> dict[str, object]:
+    """Statistics of the measured thickness, its uncertainty and how much was measured."""
     measured = m.measured
     values = m.thickness_mm[measured]
     nan = float("nan")
-
-    def stat(fn: Any) -> float:
-        return float(fn(values)) if values.size else nan
 
     if m.object_mask is not None:
         basis, n_region = "object_mask", int(m.object_mask.sum())
@@ -166,19 +234,12 @@ def summarize(m: Measurement) -> dict[str, Any]:
         basis, n_region, n_in = "image", measured.size, int(measured.sum())
     unc = m.uncertainty_mm[measured]
     unc = unc[np.isfinite(unc)]
-    n_holes = int(m.holes.sum())
-    timings = dict(m.timings_s)
-    timings["total"] = float(sum(m.timings_s.values()))
-
-    out: dict[str, Any] = {
-        "schema": SCHEMA,
-        "source": m.source,
-        "image_shape": list(m.shape),
-        "thickness_mean_mm": stat(np.mean),
-        "thickness_std_mm": stat(np.std),
-        "thickness_min_mm": stat(np.min),
-        "thickness_max_mm": stat(np.max),
-        "thickness_median_mm": stat(np.median),
+    return {
+        "thickness_mean_mm": float(np.mean(values)) if values.size else nan,
+        "thickness_std_mm": float(np.std(values)) if values.size else nan,
+        "thickness_min_mm": float(np.min(values)) if values.size else nan,
+        "thickness_max_mm": float(np.max(values)) if values.size else nan,
+        "thickness_median_mm": float(np.median(values)) if values.size else nan,
         "thickness_p05_mm": float(np.percentile(values, 5.0)) if values.size else nan,
         "thickness_p95_mm": float(np.percentile(values, 95.0)) if values.size else nan,
         "uncertainty_median_mm": float(np.median(unc)) if unc.size else nan,
@@ -186,6 +247,12 @@ def summarize(m: Measurement) -> dict[str, Any]:
         "valid_fraction_basis": basis,
         "n_measured_px": int(measured.sum()),
         "measured_area_mm2": _area_mm2(m, measured),
+    }
+
+
+def _method(m: Measurement) -> dict[str, object]:
+    """The indices used, the solver's outcome and what fixed the position."""
+    return {
         "refractive_index": m.refractive_index,
         "group_index": m.group_index,
         "n_std": m.n_std,
@@ -204,50 +271,65 @@ def summarize(m: Measurement) -> dict[str, Any]:
         "thickness_determined": m.thickness_determined,
         "not_determined_reason": m.not_determined_reason,
         "sensor_corrections": dict(m.sensor_corrections),
-        "holes_fraction": n_holes / measured.size,
+    }
+
+
+def _inputs_and_run(m: Measurement) -> dict[str, object]:
+    """How complete the inputs were (holes, decoded board) and the run's timings and versions."""
+    n_holes = int(m.holes.sum())
+    timings = dict(m.timings_s)
+    timings["total"] = float(sum(m.timings_s.values()))
+    return {
+        "holes_fraction": n_holes / m.measured.size,
         "holes_filled_fraction": (
-            int((m.holes & np.isfinite(m.depth_after_mm)).sum()) / n_holes if n_holes else nan
+            int((m.holes & np.isfinite(m.depth_after_mm)).sum()) / n_holes if n_holes else float("nan")
         ),
         "board_valid_fraction": float(m.board_valid.mean()),
         "timings_s": timings,
         "versions": {**software_versions(), **m.versions},
     }
 
-    reference = m.reference_mm
-    if reference is not None:
-        out["nominal_mm"] = reference
-        out["nominal_source"] = "given" if m.nominal_mm is not None else "ground_truth_median"
 
-    region = m.truth_region
-    out["sample_points"] = _sample_points(m, region)
-    if region is not None and m.ground_truth_thickness_mm is not None:
-        truth = m.ground_truth_thickness_mm
-        stats = thickness_error_stats(m.thickness_mm, truth, region & measured)
-        out["thickness_rmse_mm"] = stats["rmse_mm"]
-        out["thickness_bias_mm"] = stats["bias_mm"]
-        out["thickness_mae_mm"] = stats["mae_mm"]
-        out["thickness_p95_abs_error_mm"] = stats["p95_abs_mm"]
-        out["thickness_max_abs_error_mm"] = stats["max_abs_mm"]
-        out["n_compared_px"] = stats["n_pixels"]
-        out["relative_error_percent"] = (
+def _truth_errors(m: Measurement) -> dict[str, object]:
+    """Errors against the ground truth over the measured pixels of its region (empty without truth)."""
+    region, truth, reference = m.truth_region, m.ground_truth_thickness_mm, m.reference_mm
+    if region is None or truth is None:
+        return {}
+    nan = float("nan")
+    stats = thickness_error_stats(m.thickness_mm, truth, region & m.measured)
+    return {
+        "thickness_rmse_mm": stats["rmse_mm"],
+        "thickness_bias_mm": stats["bias_mm"],
+        "thickness_mae_mm": stats["mae_mm"],
+        "thickness_p95_abs_error_mm": stats["p95_abs_mm"],
+        "thickness_max_abs_error_mm": stats["max_abs_mm"],
+        "n_compared_px": stats["n_pixels"],
+        "relative_error_percent": (
             relative_error_percent(stats["rmse_mm"], reference) if reference is not None else nan
-        )
-        out["uncertainty_coverage_95"] = coverage(
-            m.thickness_mm, truth, m.uncertainty_mm, 0.95, mask=region & measured
-        )
-        out["ground_truth_mean_mm"] = float(truth[region].mean()) if region.any() else nan
-
-    if m.tolerance_mm is not None and reference is not None:
-        check = tolerance_check(m.thickness_mm, reference, m.tolerance_mm, mask=measured)
-        out["tolerance_mm"] = m.tolerance_mm
-        out["pass"] = check.passed
-        out["failing_fraction"] = check.failing_fraction
-        out["failing_px"] = int(check.failing.sum())
-        out["failing_area_mm2"] = _area_mm2(m, check.failing)
-    return json_safe(out)
+        ),
+        "uncertainty_coverage_95": coverage(
+            m.thickness_mm, truth, m.uncertainty_mm, 0.95, mask=region & m.measured
+        ),
+        "ground_truth_mean_mm": float(truth[region].mean()) if region.any() else nan,
+    }
 
 
-def _sample_points(m: Measurement, region: np.ndarray | None) -> list[dict[str, Any]]:
+def _tolerance(m: Measurement) -> dict[str, object]:
+    """The pixel-by-pixel tolerance check (empty without a reference and a tolerance)."""
+    reference = m.reference_mm
+    if m.tolerance_mm is None or reference is None:
+        return {}
+    check = tolerance_check(m.thickness_mm, reference, m.tolerance_mm, mask=m.measured)
+    return {
+        "tolerance_mm": m.tolerance_mm,
+        "pass": check.passed,
+        "failing_fraction": check.failing_fraction,
+        "failing_px": int(check.failing.sum()),
+        "failing_area_mm2": _area_mm2(m, check.failing),
+    }
+
+
+def _sample_points(m: Measurement, region: NDArray[np.bool_] | None) -> list[SamplePoint]:
     """Table 1 style sample points: thickness (and truth) at a fixed grid.
 
     The grid covers the ground-truth region when known, else the measured
@@ -268,7 +350,7 @@ def _sample_points(m: Measurement, region: np.ndarray | None) -> list[dict[str, 
         )
     points = []
     for j, (r, c) in enumerate(zip(rows, cols, strict=True)):
-        point: dict[str, Any] = {"row": int(r), "col": int(c), "thickness_mm": float(measured[j])}
+        point: SamplePoint = {"row": int(r), "col": int(c), "thickness_mm": float(measured[j])}
         if truth is not None:
             point["truth_mm"] = float(truth[j])
         points.append(point)
