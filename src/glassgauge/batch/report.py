@@ -7,17 +7,16 @@ ranked by their failing fraction, then by ``|mean - nominal|``.
 
 from __future__ import annotations
 
-import base64
 import html
 import math
 from collections import Counter
 from collections.abc import Mapping, Sequence
-from typing import Any, TypeGuard
+from typing import TypeGuard
 from urllib.parse import quote
 
 from matplotlib.figure import Figure
 
-from glassgauge.report.html import figure_png
+from glassgauge.report.assets import figure_png, png_data_url
 
 __all__ = ["render_batch_report", "trend_figure"]
 
@@ -31,22 +30,26 @@ img { max-width: 100%; }
 """
 
 
-def _finite(value: Any) -> TypeGuard[float]:
+def _finite(value: object) -> TypeGuard[float]:
     return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 
 
-def trend_figure(rows: Sequence[Mapping[str, Any]]) -> Figure:
+def trend_figure(rows: Sequence[Mapping[str, object]]) -> Figure:
     """Mean thickness with its expanded uncertainty (k = 2) per capture, in batch order."""
     fig = Figure(figsize=(10.0, 3.6), layout="constrained")
     ax = fig.add_subplot()
-    done = [(i, r) for i, r in enumerate(rows) if _finite(r.get("thickness_mean_mm"))]
+    done: list[tuple[int, Mapping[str, object], float]] = []
+    for i, r in enumerate(rows):
+        mean = r.get("thickness_mean_mm")
+        if _finite(mean):
+            done.append((i, r, float(mean)))
     colour = {"PASS": "#2ca02c", "FAIL": "#d62728", "NOT DETERMINED": "#7f7f7f", "MEASURED": "#1f77b4"}
-    for i, r in done:
+    for i, r, mean in done:
         u = r.get("thickness_mean_U_mm")
-        ax.errorbar([i + 1], [r["thickness_mean_mm"]], yerr=[float(u)] if _finite(u) else None, fmt="o",
+        ax.errorbar([i + 1], [mean], yerr=[float(u)] if _finite(u) else None, fmt="o",
                     color=colour.get(str(r.get("verdict")), "#1f77b4"), capsize=3)
-    nominals = [float(r["nominal_mm"]) for _, r in done if _finite(r.get("nominal_mm"))]
-    tols = [float(r["tolerance_mm"]) for _, r in done if _finite(r.get("tolerance_mm"))]
+    nominals = [float(v) for v in (r.get("nominal_mm") for _, r, _ in done) if _finite(v)]
+    tols = [float(v) for v in (r.get("tolerance_mm") for _, r, _ in done) if _finite(v)]
     if nominals and len(set(nominals)) == 1:
         ax.axhline(nominals[0], color="k", lw=1, label=f"nominal {nominals[0]:.3f} mm")
         if tols and len(set(tols)) == 1:
@@ -65,9 +68,10 @@ def trend_figure(rows: Sequence[Mapping[str, Any]]) -> Figure:
     return fig
 
 
-def _worst_key(row: Mapping[str, Any]) -> tuple[float, float]:
-    frac = row.get("failing_fraction")
-    dev = abs(float(row["thickness_mean_mm"]) - float(row["nominal_mm"])) if _finite(row.get("nominal_mm")) else 0.0
+def _worst_key(row: Mapping[str, object]) -> tuple[float, float]:
+    """Failing fraction, then ``|mean - nominal|``; rows of measured captures only (a finite mean)."""
+    frac, mean, nominal = row.get("failing_fraction"), row.get("thickness_mean_mm"), row.get("nominal_mm")
+    dev = abs(float(mean) - float(nominal)) if _finite(mean) and _finite(nominal) else 0.0
     return (float(frac) if _finite(frac) else 0.0, dev)
 
 
@@ -75,11 +79,11 @@ def _link(name: str) -> str:
     return f'<a href="{quote(name)}/report.html">{html.escape(name)}</a>'
 
 
-def _num(value: Any, digits: int = 3) -> str:
+def _num(value: object, digits: int = 3) -> str:
     return f"{value:.{digits}f}" if _finite(value) else "&ndash;"
 
 
-def render_batch_report(rows: Sequence[Mapping[str, Any]], *, title: str = "glassgauge batch report") -> str:
+def render_batch_report(rows: Sequence[Mapping[str, object]], *, title: str = "glassgauge batch report") -> str:
     """The batch report page from the results rows (:func:`glassgauge.batch.results_rows`)."""
     verdicts = Counter(str(r.get("verdict")) for r in rows if r.get("status") == "done")
     failed = [r for r in rows if r.get("status") != "done"]
@@ -97,7 +101,7 @@ def render_batch_report(rows: Sequence[Mapping[str, Any]], *, title: str = "glas
         + f"; could not be measured: {len(failed)}; captures: {len(rows)}</p>",
     ]
     data = figure_png(trend_figure(rows), dpi=80)
-    parts.append(f'<img alt="trend" src="data:image/png;base64,{base64.b64encode(data).decode("ascii")}">')
+    parts.append(f'<img alt="trend" src="{png_data_url(data)}">')
     measured = [r for r in rows if r.get("status") == "done" and _finite(r.get("thickness_mean_mm"))]
     worst = sorted(measured, key=_worst_key, reverse=True)[:5]
     if worst:

@@ -28,12 +28,16 @@ import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 from glassgauge.batch.report import render_batch_report
 from glassgauge.batch.table import results_rows, write_results
 from glassgauge.batch.worker import measure_capture
 from glassgauge.errors import GlassgaugeError
+from glassgauge.pipeline import MeasureParams
+
+if TYPE_CHECKING:  # distributed is imported when a batch starts: it takes seconds
+    from distributed import Client, LocalCluster
 
 __all__ = ["STATE_FILE", "BatchParams", "BatchResult", "capture_names", "run_batch"]
 
@@ -86,7 +90,7 @@ class BatchResult:
     measured: tuple[str, ...]
     skipped: tuple[str, ...]
     failed: tuple[str, ...]
-    records: tuple[dict[str, Any], ...]
+    records: tuple[dict[str, object], ...]
     wall_s: float
     paths: dict[str, Path] = field(default_factory=dict)
     #: Seconds of ``wall_s`` spent starting or connecting to the cluster.
@@ -108,7 +112,11 @@ def capture_names(captures: Sequence[str | os.PathLike[str]]) -> list[str]:
     return names
 
 
-def _load_state(path: Path) -> dict[str, dict[str, Any]]:
+#: A capture's record in the batch state: name, capture, status and what the worker returned.
+Record = dict[str, object]
+
+
+def _load_state(path: Path) -> dict[str, Record]:
     if not path.exists():
         return {}
     try:
@@ -120,7 +128,7 @@ def _load_state(path: Path) -> dict[str, dict[str, Any]]:
     return dict(data["captures"])
 
 
-def _save_state(path: Path, state: dict[str, dict[str, Any]]) -> None:
+def _save_state(path: Path, state: dict[str, Record]) -> None:
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
     slim = {name: {k: v for k, v in rec.items() if k != "summary"} for name, rec in state.items()}
     tmp.write_text(json.dumps({"schema": STATE_SCHEMA, "captures": slim}, indent=1, allow_nan=False) + "\n",
@@ -137,11 +145,11 @@ def _check_out(out: Path) -> None:
         )
 
 
-def _safe(value: Any) -> Any:
+def _safe(value: object) -> object:
     return None if isinstance(value, float) and not math.isfinite(value) else value
 
 
-def _client(params: BatchParams) -> tuple[Any, Any]:
+def _client(params: BatchParams) -> tuple[Client, LocalCluster | None]:
     from distributed import Client, LocalCluster
 
     if params.scheduler is not None:
@@ -162,10 +170,106 @@ def _client(params: BatchParams) -> tuple[Any, Any]:
     return Client(cluster), cluster
 
 
+@dataclass
+class _Plan:
+    """Which captures a run measures, and which it skips as done or failed before."""
+
+    todo: list[tuple[str, Path]]
+    skipped: list[str]
+    failed_before: list[str]
+
+
+def _plan(names: Sequence[str], paths: Sequence[Path], out: Path, state: dict[str, Record], retry: bool) -> _Plan:
+    """Sort the captures: done (a summary.json), failed before (skipped unless retried), to measure."""
+    plan = _Plan([], [], [])
+    for name, path in zip(names, paths, strict=True):
+        if (out / name / "summary.json").is_file():
+            plan.skipped.append(name)
+            state.setdefault(name, {"name": name, "capture": str(path), "status": "done"})
+        elif state.get(name, {}).get("status") == "failed" and not retry:
+            plan.failed_before.append(name)
+        else:
+            if (out / name).exists():
+                raise GlassgaugeError(f"{out / name}: exists without summary.json; not a finished output, remove it")
+            plan.todo.append((name, path))
+    return plan
+
+
+def _finished(rec: Record, name: str, path: Path) -> Record:
+    """The record of a finished task, with its name, capture, time and a JSON-safe uncertainty."""
+    rec.update(name=name, capture=str(path), finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+    rec["thickness_mean_U_mm"] = _safe(rec.get("thickness_mean_U_mm"))
+    return rec
+
+
+def _measure_all(
+    todo: Sequence[tuple[str, Path]],
+    out: Path,
+    measure_params: MeasureParams | None,
+    params: BatchParams,
+    state: dict[str, Record],
+    emit: Callable[[str], None],
+) -> tuple[list[str], list[str], float]:
+    """Measure the captures on the cluster, saving the state after each; names done, failed, startup s."""
+    from distributed import as_completed
+
+    t0 = time.perf_counter()
+    measured: list[str] = []
+    failed: list[str] = []
+    client, cluster = _client(params)
+    startup = time.perf_counter() - t0
+    try:
+        futures = {
+            client.submit(measure_capture, str(path), str(out / name), measure_params,
+                          key=f"glassgauge-measure-{name}-{uuid.uuid4().hex[:8]}", pure=False): (name, path)
+            for name, path in todo
+        }
+        for k, fut in enumerate(as_completed(futures), start=1):
+            name, path = futures[fut]
+            try:
+                rec = dict(fut.result())
+            except Exception as exc:  # the worker died (memory limit) or the cluster failed
+                rec = {"status": "failed", "error": f"{type(exc).__name__}: {exc}", "error_kind": "internal"}
+            state[name] = _finished(rec, name, path)
+            _save_state(out / STATE_FILE, state)
+            (measured if rec["status"] == "done" else failed).append(name)
+            elapsed = time.perf_counter() - t0
+            eta = elapsed / k * (len(todo) - k)
+            what = "done" if rec["status"] == "done" else f"FAILED ({rec.get('error_kind')}): {rec.get('error')}"
+            emit(f"[batch] {k}/{len(todo)} {name}: {what} in {rec.get('seconds', float('nan')):.1f} s; "
+                 f"elapsed {elapsed:.0f} s, ETA {eta:.0f} s")
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    return measured, failed, startup
+
+
+def _write_products(
+    names: Sequence[str], paths: Sequence[Path], out: Path, state: dict[str, Record]
+) -> tuple[list[Record], dict[str, Path]]:
+    """The records of all captures in order (with their summaries) and the table and report written."""
+    records = []
+    for name, path in zip(names, paths, strict=True):
+        rec = dict(state.get(name, {"name": name, "capture": str(path), "status": "pending"}))
+        summary_path = out / name / "summary.json"
+        if rec.get("status") == "done" and summary_path.is_file():
+            rec["summary"] = json.loads(summary_path.read_text(encoding="utf-8"))
+        records.append(rec)
+    rows = results_rows(records)
+    written = write_results(rows, out)
+    report = out / "batch_report.html"
+    tmp = report.with_name(f".{report.name}.{uuid.uuid4().hex[:8]}.tmp")
+    tmp.write_text(render_batch_report(rows), encoding="utf-8")
+    os.replace(tmp, report)
+    written["report"] = report
+    return records, written
+
+
 def run_batch(
     captures: Sequence[str | os.PathLike[str]],
     out_dir: str | os.PathLike[str],
-    measure_params: Any = None,
+    measure_params: MeasureParams | None = None,
     params: BatchParams | None = None,
     *,
     log: Callable[[str], None] | None = None,
@@ -202,79 +306,21 @@ def run_batch(
     if len(set(map(str, paths))) != len(paths):
         raise GlassgaugeError("captures: a capture folder is given twice")
     out.mkdir(parents=True, exist_ok=True)
-    state_path = out / STATE_FILE
-    state = _load_state(state_path)
-
-    todo, skipped, failed_before = [], [], []
-    for name, path in zip(names, paths, strict=True):
-        if (out / name / "summary.json").is_file():
-            skipped.append(name)
-            state.setdefault(name, {"name": name, "capture": str(path), "status": "done"})
-        elif state.get(name, {}).get("status") == "failed" and not params.retry_failed:
-            failed_before.append(name)
-        else:
-            if (out / name).exists():
-                raise GlassgaugeError(f"{out / name}: exists without summary.json; not a finished output, remove it")
-            todo.append((name, path))
-    emit(f"[batch] {len(paths)} captures: {len(skipped)} done before, {len(failed_before)} failed before "
-         f"(skipped), {len(todo)} to measure")
-
+    state = _load_state(out / STATE_FILE)
+    plan = _plan(names, paths, out, state, params.retry_failed)
+    emit(f"[batch] {len(paths)} captures: {len(plan.skipped)} done before, {len(plan.failed_before)} failed before "
+         f"(skipped), {len(plan.todo)} to measure")
     t0 = time.perf_counter()
-    measured: list[str] = []
-    failed_now: list[str] = []
-    startup = 0.0
-    if todo:
-        from distributed import as_completed
-
-        client, cluster = _client(params)
-        startup = time.perf_counter() - t0
-        try:
-            futures = {
-                client.submit(measure_capture, str(path), str(out / name), measure_params,
-                              key=f"glassgauge-measure-{name}-{uuid.uuid4().hex[:8]}", pure=False): (name, path)
-                for name, path in todo
-            }
-            for k, fut in enumerate(as_completed(futures), start=1):
-                name, path = futures[fut]
-                try:
-                    rec = dict(fut.result())
-                except Exception as exc:  # the worker died (memory limit) or the cluster failed
-                    rec = {"status": "failed", "error": f"{type(exc).__name__}: {exc}", "error_kind": "internal"}
-                rec.update(name=name, capture=str(path), finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
-                rec["thickness_mean_U_mm"] = _safe(rec.get("thickness_mean_U_mm"))
-                state[name] = rec
-                _save_state(state_path, state)
-                (measured if rec["status"] == "done" else failed_now).append(name)
-                elapsed = time.perf_counter() - t0
-                eta = elapsed / k * (len(todo) - k)
-                what = "done" if rec["status"] == "done" else f"FAILED ({rec.get('error_kind')}): {rec.get('error')}"
-                emit(f"[batch] {k}/{len(todo)} {name}: {what} in {rec.get('seconds', float('nan')):.1f} s; "
-                     f"elapsed {elapsed:.0f} s, ETA {eta:.0f} s")
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+    measured, failed_now, startup = (
+        _measure_all(plan.todo, out, measure_params, params, state, emit) if plan.todo else ([], [], 0.0)
+    )
     wall = time.perf_counter() - t0
-
-    records = []
-    for name, path in zip(names, paths, strict=True):
-        rec = dict(state.get(name, {"name": name, "capture": str(path), "status": "pending"}))
-        summary_path = out / name / "summary.json"
-        if rec.get("status") == "done" and summary_path.is_file():
-            rec["summary"] = json.loads(summary_path.read_text(encoding="utf-8"))
-        records.append(rec)
-    rows = results_rows(records)
-    written = write_results(rows, out)
-    report = out / "batch_report.html"
-    tmp = report.with_name(f".{report.name}.{uuid.uuid4().hex[:8]}.tmp")
-    tmp.write_text(render_batch_report(rows), encoding="utf-8")
-    os.replace(tmp, report)
-    written["report"] = report
+    records, written = _write_products(names, paths, out, state)
     return BatchResult(
         out_dir=out,
         measured=tuple(measured),
-        skipped=tuple(skipped),
-        failed=tuple(failed_now + failed_before),
+        skipped=tuple(plan.skipped),
+        failed=tuple(failed_now + plan.failed_before),
         records=tuple(records),
         wall_s=wall,
         paths=written,

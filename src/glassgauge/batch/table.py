@@ -15,12 +15,15 @@ import csv
 import json
 import os
 import uuid
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 from glassgauge.errors import GlassgaugeError
 from glassgauge.verdict import decide_verdict
+
+if TYPE_CHECKING:  # pyarrow is imported when the table is written
+    import pyarrow as pa
 
 __all__ = ["BATCH_COLUMNS", "results_rows", "write_results"]
 
@@ -31,8 +34,8 @@ BATCH_COLUMNS = (
 )
 
 
-def _flatten(summary: Mapping[str, Any]) -> dict[str, Any]:
-    flat: dict[str, Any] = {}
+def _flatten(summary: Mapping[str, object]) -> dict[str, object]:
+    flat: dict[str, object] = {}
     for key, value in summary.items():
         if isinstance(value, Mapping):
             for sub, item in value.items():
@@ -44,7 +47,7 @@ def _flatten(summary: Mapping[str, Any]) -> dict[str, Any]:
     return flat
 
 
-def results_rows(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+def results_rows(records: Sequence[Mapping[str, object]]) -> list[dict[str, object]]:
     """Rows of the results table from the batch records (one per capture, in order).
 
     Each record has ``name``, ``capture``, ``status`` and, when done, the
@@ -52,7 +55,7 @@ def results_rows(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     """
     rows = []
     for rec in records:
-        row: dict[str, Any] = {k: None for k in BATCH_COLUMNS}
+        row: dict[str, object] = {k: None for k in BATCH_COLUMNS}
         row.update(name=rec["name"], capture=rec["capture"], status=rec["status"], seconds=rec.get("seconds"))
         summary = rec.get("summary")
         if rec["status"] == "done" and isinstance(summary, Mapping):
@@ -66,14 +69,14 @@ def results_rows(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
-def _columns(rows: Sequence[Mapping[str, Any]]) -> list[str]:
+def _columns(rows: Sequence[Mapping[str, object]]) -> list[str]:
     names = list(BATCH_COLUMNS)
     for row in rows:
         names += [k for k in row if k not in names]
     return names
 
 
-def _arrow_column(values: list[Any]) -> Any:
+def _arrow_column(values: list[object]) -> pa.Array:
     import pyarrow as pa
 
     present = [v for v in values if v is not None]
@@ -82,12 +85,12 @@ def _arrow_column(values: list[Any]) -> Any:
     if present and all(isinstance(v, int) and not isinstance(v, bool) for v in present):
         return pa.array(values, type=pa.int64())
     if present and all(isinstance(v, int | float) and not isinstance(v, bool) for v in present):
-        return pa.array([None if v is None else float(v) for v in values], type=pa.float64())
+        return pa.array([float(v) if isinstance(v, int | float) else None for v in values], type=pa.float64())
     text = [None if v is None else (v if isinstance(v, str) else json.dumps(v)) for v in values]
     return pa.array(text, type=pa.string())
 
 
-def _replace_atomically(path: Path, write: Any) -> None:
+def _replace_atomically(path: Path, write: Callable[[Path], None]) -> None:
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
     try:
         write(tmp)
@@ -97,7 +100,7 @@ def _replace_atomically(path: Path, write: Any) -> None:
             tmp.unlink()
 
 
-def write_results(rows: Sequence[Mapping[str, Any]], out_dir: str | os.PathLike[str]) -> dict[str, Path]:
+def write_results(rows: Sequence[Mapping[str, object]], out_dir: str | os.PathLike[str]) -> dict[str, Path]:
     """Write ``results.csv`` and ``results.parquet`` into ``out_dir``; returns their paths."""
     import pyarrow as pa
     import pyarrow.parquet as pq

@@ -14,17 +14,19 @@ import os
 import socket
 import time
 import traceback
-from typing import Any
+
+import cv2
 
 from glassgauge.errors import GlassgaugeError
+from glassgauge.pipeline import MeasureParams, measure_directory
+from glassgauge.report import write_outputs
+from glassgauge.report.uncertainty import mean_uncertainty
 
 __all__ = ["measure_capture"]
 
 
 def _one_thread() -> None:
     """One compute thread per worker process: the cluster runs one process per core."""
-    import cv2
-
     cv2.setNumThreads(1)
     try:
         import torch  # loaded by the patchers anyway
@@ -33,7 +35,7 @@ def _one_thread() -> None:
     torch.set_num_threads(1)
 
 
-def measure_capture(capture_dir: str, out_dir: str, params: Any = None) -> dict[str, Any]:
+def measure_capture(capture_dir: str, out_dir: str, params: MeasureParams | None = None) -> dict[str, object]:
     """Measure ``capture_dir`` and write its outputs to ``out_dir``.
 
     Parameters
@@ -54,13 +56,9 @@ def measure_capture(capture_dir: str, out_dir: str, params: Any = None) -> dict[
         a failed one ``error`` and ``error_kind`` (``"bad input"`` or
         ``"internal"``).
     """
-    from glassgauge.pipeline import measure_directory
-    from glassgauge.report import write_outputs
-    from glassgauge.report.uncertainty import mean_uncertainty
-
     _one_thread()
     t0 = time.perf_counter()
-    record: dict[str, Any] = {"worker": f"{socket.gethostname()}:{os.getpid()}"}
+    record: dict[str, object] = {"worker": f"{socket.gethostname()}:{os.getpid()}"}
     try:
         m = measure_directory(capture_dir, params)
         paths = write_outputs(m, out_dir)

@@ -2,7 +2,10 @@
 
 Each subcommand lives in its own module of this package and exposes
 ``register(subparsers)``, which adds its parser and sets ``func`` to a callable
-taking the parsed namespace and returning the exit code.
+taking the parsed namespace and returning the exit code. A module imports
+what its command needs at its top, so :func:`main` imports only the module of
+the command it runs; ``glassgauge --help`` lists the commands from
+:data:`_SUBCOMMANDS` and imports none of them (no torch, no simulator).
 
 Exit codes are the contract of :class:`glassgauge.verdict.ExitCode` (see
 :data:`EXIT_CODES_HELP`): a crash is never mistaken for a verdict.
@@ -18,27 +21,35 @@ import sys
 import threading
 import traceback
 from collections.abc import Sequence
+from typing import TypeAlias
 
 from glassgauge import __version__
 from glassgauge.errors import GlassgaugeError
 from glassgauge.outdir import os_error_message
 from glassgauge.verdict import ExitCode
 
-#: Subcommand modules, in the order ``--help`` lists them.
-_SUBCOMMANDS: tuple[str, ...] = (
-    "acquire",
-    "batch",
-    "calibrate_camera",
-    "calibrate-depth",
-    "demo",
-    "measure",
-    "materials",
-    "patterns",
-    "patch",
-    "plan",
-    "simulate",
-    "mosaic",
-)
+#: Subcommands in the order ``--help`` lists them, with the line it shows for each.
+#: The module of ``name`` is ``glassgauge.cli.<name with - as _>``.
+_SUBCOMMANDS: dict[str, str] = {
+    "acquire": "record a capture set: camera, pattern display and stage, with quality gates (resumable)",
+    "batch": "measure many captures, each into its own folder, on a local or existing Dask cluster",
+    "calibrate-camera": "camera intrinsics from chessboard or ChArUco images (OpenCV), for acquire --intrinsics",
+    "calibrate-depth": "fit a per-distance depth-correction curve from a stage sweep of the bare board",
+    "demo": "simulate the built-in 30 mm plate (or another scene) and measure it end to end",
+    "measure": "measure the thickness map of a capture set (simulated or real)",
+    "materials": "list the material library with phase and group index at a wavelength",
+    "patterns": "write the reference board's Gray-code and fringe patterns",
+    "patch": "fill the holes of a depth image",
+    "plan": "plan a station (boards, patterns, frames, tiles) for a required thickness accuracy",
+    "simulate": "simulate a Kinect v2 capture set of a scene, with exact ground truth",
+    "mosaic": "measure a panel larger than one view from stage-moved tiles",
+}
+
+#: Options of the top-level parser that may come before the command.
+_GLOBAL_FLAGS = frozenset({"--debug"})
+
+#: What ``register(subparsers)`` of a subcommand module receives.
+Subparsers: TypeAlias = "argparse._SubParsersAction[argparse.ArgumentParser]"
 
 # Names kept for code that imported them; ExitCode is the one definition.
 EXIT_OK = ExitCode.OK
@@ -85,8 +96,13 @@ class _HelpFormatter(argparse.HelpFormatter):
         return super()._fill_text(text, width, indent)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The top-level parser with every subcommand registered."""
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The top-level parser: every subcommand listed, ``command``'s own options registered.
+
+    Only the module of ``command`` is imported; the other commands are listed
+    with their one-line help (enough for ``glassgauge --help``). With
+    ``command=None`` no subcommand module is imported.
+    """
     parser = argparse.ArgumentParser(
         prog="glassgauge",
         description=(
@@ -101,8 +117,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--debug", action="store_true", help="on an error, also print the Python traceback"
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in _SUBCOMMANDS:
-        importlib.import_module(f"glassgauge.cli.{name.replace('-', '_')}").register(subparsers)
+    for name, summary in _SUBCOMMANDS.items():
+        if name == command:
+            importlib.import_module(f"glassgauge.cli.{name.replace('-', '_')}").register(subparsers)
+        else:
+            subparsers.add_parser(name, help=summary)
     for sub in subparsers.choices.values():
         # Also accepted after the command; SUPPRESS keeps a global --debug from being reset.
         sub.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
@@ -110,6 +129,16 @@ def build_parser() -> argparse.ArgumentParser:
             sub.epilog = EXIT_CODES_HELP
             sub.formatter_class = _HelpFormatter
     return parser
+
+
+def _command_in(argv: Sequence[str]) -> str | None:
+    """The subcommand ``argv`` runs: its first word when only global flags come before it."""
+    for token in argv:
+        if token in _SUBCOMMANDS:
+            return token
+        if token not in _GLOBAL_FLAGS:
+            return None
+    return None
 
 
 def _interrupt(signum: int, frame: object) -> None:
@@ -129,7 +158,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     exception exit 4 with one line. The traceback is printed only with
     ``--debug``.
     """
-    parser = build_parser()
+    parser = build_parser(_command_in(sys.argv[1:] if argv is None else argv))
     args = parser.parse_args(argv)
     if getattr(args, "func", None) is None:
         parser.print_help()

@@ -5,16 +5,17 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any
 
+from glassgauge.batch import BatchParams, run_batch
+from glassgauge.cli import Subparsers
 from glassgauge.cli._common import add_measure_options, params_from_args
+from glassgauge.verdict import ExitCode, decide_verdict
 
 
-def register(subparsers: Any) -> None:
+def register(subparsers: Subparsers) -> None:
     """Add the ``batch`` subcommand."""
     parser = subparsers.add_parser(
         "batch",
-        help="measure many captures, each into its own folder, on a local or existing Dask cluster",
         description=(
             "Measure every capture directory into --out/<name>/ (the outputs of `glassgauge measure`), "
             "then write results.csv and results.parquet (every summary field per capture) and "
@@ -39,9 +40,6 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``glassgauge batch``."""
-    from glassgauge.batch import BatchParams, run_batch
-    from glassgauge.verdict import ExitCode, decide_verdict
-
     if args.overwrite:
         print("glassgauge batch: --overwrite has no effect: a batch resumes into --out", file=sys.stderr)
     params = BatchParams(
@@ -57,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"results: {result.paths['csv']}\nreport: {result.paths['report']}")
     if result.failed:
         return int(ExitCode.BAD_INPUT)
-    codes = {decide_verdict(r["summary"]).exit_code for r in result.records if isinstance(r.get("summary"), dict)}
+    summaries = [r.get("summary") for r in result.records]
+    codes = {decide_verdict(s).exit_code for s in summaries if isinstance(s, dict)}
     for code in (ExitCode.OUT_OF_TOLERANCE, ExitCode.NOT_DETERMINED):
         if code in codes:
             return int(code)

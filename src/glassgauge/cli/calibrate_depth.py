@@ -4,16 +4,19 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
 
+from glassgauge.camera import pixel_rays
+from glassgauge.capture import read_capture
+from glassgauge.cli import Subparsers
 from glassgauge.errors import GlassgaugeError
+from glassgauge.reconstruct.depth import depth_stack_to_path
+from glassgauge.reconstruct.depth_curve import fit_depth_curve, write_depth_curve
 
 
-def register(subparsers: Any) -> None:
+def register(subparsers: Subparsers) -> None:
     """Add the ``calibrate-depth`` subcommand."""
     parser = subparsers.add_parser(
         "calibrate-depth",
-        help="fit a per-distance depth-correction curve from a stage sweep of the bare board",
         description=(
             "Read a capture directory (docs/capture-format.md) whose board positions are the steps of a "
             "translation-stage sweep of the bare, flat board (no object; every position needs stage_mm; "
@@ -33,11 +36,6 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``glassgauge calibrate-depth``."""
-    from glassgauge.camera import pixel_rays
-    from glassgauge.capture import read_capture
-    from glassgauge.reconstruct.depth import depth_stack_to_path
-    from glassgauge.reconstruct.depth_curve import fit_depth_curve, write_depth_curve
-
     out = Path(args.out)
     if out.suffix.lower() != ".json":
         raise GlassgaugeError(f"--out: expected a .json file name, got {out}")

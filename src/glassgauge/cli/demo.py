@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
+from glassgauge.cli import Subparsers
 from glassgauge.cli._common import (
     StagePrinter,
     add_measure_options,
@@ -13,15 +13,14 @@ from glassgauge.cli._common import (
     params_from_args,
     write_and_report,
 )
+from glassgauge.demo import run_demo
+from glassgauge.simulate import SCENE_NAMES, builtin_scene
 
 
-def register(subparsers: Any) -> None:
+def register(subparsers: Subparsers) -> None:
     """Add the ``demo`` subcommand."""
-    from glassgauge.simulate import SCENE_NAMES
-
     parser = subparsers.add_parser(
         "demo",
-        help="simulate the built-in 30 mm plate (or another scene) and measure it end to end",
         description=(
             "Simulate a complete Kinect v2 capture session of a built-in scene (with exact "
             "ground truth), measure it as `glassgauge measure` would, and write the outputs "
@@ -38,9 +37,6 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``glassgauge demo``."""
-    from glassgauge.demo import run_demo
-    from glassgauge.simulate import builtin_scene
-
     params = params_from_args(args)
     check_known_thickness(args, builtin_scene(args.scene))
     with check_out_dir(args.out, args.overwrite) as reserved:

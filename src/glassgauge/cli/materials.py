@@ -4,16 +4,19 @@ from __future__ import annotations
 
 import argparse
 import json
-from typing import Any
+from typing import TypedDict
 
+from glassgauge.cli import Subparsers
+from glassgauge.errors import GlassgaugeError
+from glassgauge.materials import CATALOGUE
 from glassgauge.tof import KINECT_V2_TOF
+from glassgauge.verdict import ExitCode
 
 
-def register(subparsers: Any) -> None:
+def register(subparsers: Subparsers) -> None:
     """Add the ``materials`` subcommand."""
     parser = subparsers.add_parser(
         "materials",
-        help="list the material library with phase and group index at a wavelength",
         description=(
             "List the library materials that `glassgauge measure --material NAME` accepts, with the "
             "phase index n (refraction), the group index n_g = n - lambda dn/dlambda (time of flight) "
@@ -29,11 +32,27 @@ def register(subparsers: Any) -> None:
     parser.set_defaults(func=run)
 
 
-def rows(wavelength_nm: float) -> list[dict[str, Any]]:
-    """One dict per library entry: name, aliases, n, n_g, their uncertainties, range, source."""
-    from glassgauge.materials import CATALOGUE
+class MaterialRow(TypedDict):
+    """One library entry at a wavelength; the indices are None outside the formula's range."""
 
-    out = []
+    name: str
+    title: str
+    aliases: list[str]
+    wavelength_nm: float
+    n: float | None
+    n_group: float | None
+    n_std: float | None
+    n_group_std: float | None
+    tolerance: float
+    valid_range_nm: list[float]
+    formula: str
+    source: str
+    tolerance_source: str
+
+
+def rows(wavelength_nm: float) -> list[MaterialRow]:
+    """One dict per library entry: name, aliases, n, n_g, their uncertainties, range, source."""
+    out: list[MaterialRow] = []
     for spec in CATALOGUE.values():
         lo, hi = spec.valid_range_nm
         inside = lo <= wavelength_nm <= hi
@@ -59,16 +78,13 @@ def rows(wavelength_nm: float) -> list[dict[str, Any]]:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``glassgauge materials``."""
-    from glassgauge.cli import EXIT_OK
-    from glassgauge.errors import GlassgaugeError
-
     wavelength = args.wavelength_nm
     if not (wavelength == wavelength and 0 < wavelength < float("inf")):
         raise GlassgaugeError(f"--wavelength-nm: expected a positive wavelength in nm, got {wavelength!r}")
     table = rows(wavelength)
     if args.json:
         print(json.dumps(table, indent=2))
-        return EXIT_OK
+        return int(ExitCode.OK)
     print(f"Indices at {args.wavelength_nm:g} nm (relative to air; sigma = tolerance / sqrt(3)):")
     print(f"{'name':<14} {'n':>9} {'n_g':>9} {'sigma_n':>9} {'sigma_ng':>9}  aliases")
     for r in table:
@@ -78,4 +94,4 @@ def run(args: argparse.Namespace) -> int:
         else:
             values = f"{r['n']:9.5f} {r['n_group']:9.5f} {r['n_std']:9.2e} {r['n_group_std']:9.2e}"
         print(f"{r['name']:<14} {values}  " + ", ".join(r["aliases"]))
-    return EXIT_OK
+    return int(ExitCode.OK)

@@ -8,23 +8,22 @@ import re
 import uuid
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
 
 import cv2
 import numpy as np
 import tifffile
 from numpy.typing import NDArray
 
+from glassgauge.cli import Subparsers
 from glassgauge.errors import GlassgaugeError
 from glassgauge.outdir import fsync_path, os_error_message
 from glassgauge.patching import DEFAULT_METHOD, METHODS, DipParams, detect_holes, patch_depth
 
 
-def register(subparsers: Any) -> None:
+def register(subparsers: Subparsers) -> None:
     """Add the ``patch`` subcommand to ``subparsers``."""
     p = subparsers.add_parser(
         "patch",
-        help="fill the holes of a depth image",
         description=(
             "Detect the holes of a depth image (0, NaN, out of range, optionally flying pixels) "
             "and fill them. Input: float32 TIFF in mm, or a 16-bit PNG/TIFF with --depth-scale-mm. "
@@ -88,7 +87,7 @@ SOFTWARE_TAG = "glassgauge patch"
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
-def _as_plane(img: NDArray[Any], path: Path) -> NDArray[Any]:
+def _as_plane(img: NDArray[np.generic], path: Path) -> NDArray[np.generic]:
     """``(H, W)`` from ``(H, W)``, ``(1, H, W)`` or ``(H, W, 1)``; a 1 x W image stays 2-d."""
     while img.ndim > 2 and img.shape[0] == 1:
         img = img[0]
@@ -110,7 +109,7 @@ def _check_size(shape: tuple[int, ...], path: Path) -> None:
         )
 
 
-def _read_tiff(path: Path) -> NDArray[Any]:
+def _read_tiff(path: Path) -> NDArray[np.generic]:
     try:
         with tifffile.TiffFile(path) as tif:
             if not tif.series:
@@ -124,7 +123,7 @@ def _read_tiff(path: Path) -> NDArray[Any]:
         raise GlassgaugeError(f"{path}: not a readable TIFF ({type(exc).__name__}: {exc})") from exc
 
 
-def _read_png(path: Path) -> NDArray[Any]:
+def _read_png(path: Path) -> NDArray[np.generic]:
     try:
         with open(path, "rb") as fh:
             head = fh.read(33)

@@ -3,19 +3,18 @@
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
+from glassgauge.cli import Subparsers
 from glassgauge.patterns.files import write_pattern_files
 from glassgauge.patterns.spec import BoardPatternSpec
 
 _DEFAULT = BoardPatternSpec()
 
 
-def register(subparsers: Any) -> None:
+def register(subparsers: Subparsers) -> None:
     """Add the ``patterns`` subcommand to ``subparsers``."""
     p = subparsers.add_parser(
         "patterns",
-        help="write the reference board's Gray-code and fringe patterns",
         description=(
             "Write the reference board's patterns: PNG images at a display's pixel pitch, a "
             "printable PDF (or SVG) at physical size with a scale bar, and patterns.json with the "

@@ -11,15 +11,17 @@ import json
 import math
 from typing import Any
 
+from glassgauge.cli import Subparsers
 from glassgauge.errors import GlassgaugeError
+from glassgauge.materials import get_material
+from glassgauge.plan import ObjectSpec, camera_model, plan_station
 from glassgauge.verdict import ExitCode
 
 
-def register(subparsers: Any) -> None:
+def register(subparsers: Subparsers) -> None:
     """Add the ``plan`` subcommand."""
     parser = subparsers.add_parser(
         "plan",
-        help="plan a station (boards, patterns, frames, tiles) for a required thickness accuracy",
         description=(
             "Predict the thickness RMSE of a plate measurement from the camera's ToF noise, the board "
             "decoder's noise and the plate closed form (docs/planning.md), and search board distances and "
@@ -79,9 +81,6 @@ def _positive(value: float | None, option: str) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``glassgauge plan``."""
-    from glassgauge.materials import get_material
-    from glassgauge.plan import ObjectSpec, camera_model, plan_station
-
     for option in ("object_width_mm", "object_height_mm", "accuracy_mm", "distance_mm"):
         _positive(getattr(args, option), "--" + option.replace("_", "-"))
     if not abs(args.tilt_deg) < 60:
@@ -152,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
     return int(code)
 
 
-def _finite(value: Any) -> Any:
+def _finite(value: object) -> object:
     """``value`` with every non-finite float replaced by None (strict JSON)."""
     if isinstance(value, dict):
         return {k: _finite(v) for k, v in value.items()}

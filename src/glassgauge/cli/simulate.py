@@ -7,22 +7,22 @@ import json
 import math
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
 
+from glassgauge.capture import FORMAT_NAME, MANIFEST_NAME, write_capture
+from glassgauge.cli import Subparsers
 from glassgauge.errors import GlassgaugeError
 from glassgauge.outdir import OutputDir
+from glassgauge.simulate import SCENE_NAMES, Scene, load_scene, simulate_capture
+from glassgauge.simulate.sensor_errors import apply_preset
 
 #: Largest sensor binning factor (8: 64 x 53 pixels).
 MAX_DOWNSAMPLE = 8
 
 
-def register(subparsers: Any) -> None:
+def register(subparsers: Subparsers) -> None:
     """Add the ``simulate`` subcommand."""
-    from glassgauge.simulate import SCENE_NAMES
-
     parser = subparsers.add_parser(
         "simulate",
-        help="simulate a Kinect v2 capture set of a scene, with exact ground truth",
         description=(
             "Ray-trace a scene (a built-in name or a scene JSON file) through the glass, "
             "simulate the ToF sensor's raw samples, depth and IR images for every board "
@@ -78,8 +78,6 @@ def written_capture_files(directory: Path) -> list[str] | None:
     manifest (``format``, ``created_by``) whose ``checksums`` list the files
     it wrote; :class:`OutputDir` then refuses it if anything else is there.
     """
-    from glassgauge.capture import FORMAT_NAME, MANIFEST_NAME
-
     manifest = directory / MANIFEST_NAME
     try:
         if manifest.is_symlink() or not manifest.is_file() or manifest.stat().st_size > 64 << 20:
@@ -97,7 +95,7 @@ def written_capture_files(directory: Path) -> list[str] | None:
     return [MANIFEST_NAME, *checksums]
 
 
-def _coarser_board(scene: Any, downsample: int) -> Any:
+def _coarser_board(scene: Scene, downsample: int) -> Scene:
     """The scene with a Gray code whose finest stripes a K-times binned sensor still resolves."""
     drop = math.ceil(math.log2(downsample / 2)) if downsample > 2 else 0
     if drop == 0:
@@ -110,9 +108,6 @@ def _coarser_board(scene: Any, downsample: int) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``glassgauge simulate``."""
-    from glassgauge.capture import write_capture
-    from glassgauge.simulate import load_scene, simulate_capture
-
     out = Path(args.out)
     for name in ("seed", "frames", "downsample"):
         value = getattr(args, name)
@@ -124,8 +119,6 @@ def run(args: argparse.Namespace) -> int:
         downsample=args.downsample, n_frames=args.frames, noise=False if args.no_noise else None
     )
     if args.sensor_errors is not None or args.retroreflective:
-        from glassgauge.simulate.sensor_errors import apply_preset
-
         extra = {"retroreflective_board": True} if args.retroreflective else {}
         scene = apply_preset(scene, args.sensor_errors or "ideal", **extra)
     if args.downsample is not None:

@@ -31,6 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
+from scipy.special import ndtr
 
 from glassgauge.patterns.decode import PHASE_MODEL_RMS_STRIPES
 from glassgauge.plan.geometry import PlateGeometry, plate_geometry
@@ -261,8 +262,6 @@ def predict(
     -------
     Prediction
     """
-    from scipy.special import ndtr
-
     geo = plate_geometry(camera, obj, station)
     region = geo.glass
     if erode_px > 0 and region.any():

@@ -19,6 +19,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from itertools import product
 
+import numpy as np
+
 from glassgauge.errors import GlassgaugeError
 from glassgauge.plan.geometry import plate_geometry
 from glassgauge.plan.model import Prediction, predict
@@ -68,8 +70,6 @@ def view_extent_mm(camera: CameraModel, obj: ObjectSpec, station: StationSpec) -
     set along the plate's centre lines (x through the centre row, y through
     the centre column).
     """
-    import numpy as np
-
     big = replace(obj, width_mm=20.0 * obj.distance_mm, height_mm=20.0 * obj.distance_mm)
     geo = plate_geometry(camera, big, station)
     tilt = math.radians(obj.tilt_deg)

@@ -11,6 +11,7 @@ from dataclasses import dataclass, replace
 
 from glassgauge.camera import KINECT_V2, Intrinsics
 from glassgauge.errors import GlassgaugeError
+from glassgauge.simulate.scene import scale_intrinsics
 from glassgauge.tof import KINECT_V2_TOF, ToFProfile
 
 __all__ = ["CAMERAS", "CameraModel", "ObjectSpec", "StationSpec", "camera_model"]
@@ -71,8 +72,6 @@ class CameraModel:
     @property
     def camera(self) -> Intrinsics:
         """Intrinsics of the (binned) images."""
-        from glassgauge.simulate.scene import scale_intrinsics
-
         return scale_intrinsics(self.intrinsics, self.binning)
 
 
