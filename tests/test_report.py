@@ -519,3 +519,21 @@ def test_failure_leaves_nothing_behind(
         write_outputs(plate, out, overwrite=True)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["result"]
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def test_render_html_rejects_malformed_sample_points() -> None:
+    from glassgauge.report import render_html
+
+    with pytest.raises(GlassgaugeError, match=r"sample_points\[0\]"):
+        render_html({"sample_points": [{"row": "3", "col": 4}]}, [])
+    with pytest.raises(GlassgaugeError, match="sample_points"):
+        render_html({"sample_points": {"row": 3}}, [])
+
+
+def test_sample_points_round_trip_through_summary_json(plate: Measurement) -> None:
+    from glassgauge.report.summary import sample_points_of
+
+    summary = summarize(plate)
+    points = sample_points_of(json.loads(summary_to_json(summary)))
+    assert points == summary["sample_points"] and len(points) > 0
+    assert all(isinstance(p["row"], int) and isinstance(p["col"], int) for p in points)
