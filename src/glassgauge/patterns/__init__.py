@@ -17,6 +17,7 @@ from glassgauge.patterns.board import (
     fit_plane_robust,
 )
 from glassgauge.patterns.decode import BoardDecode, DecodeParams, IRLevels, decode_board, ir_levels
+from glassgauge.patterns.files import write_pattern_files
 from glassgauge.patterns.gray import binary_to_gray, boundary_bit, gray_bit, gray_to_binary
 from glassgauge.patterns.render import (
     OUTSIDE_VALUE,
@@ -26,16 +27,6 @@ from glassgauge.patterns.render import (
     render_pattern,
 )
 from glassgauge.patterns.spec import BoardPatternSpec
-
-
-def __getattr__(name: str) -> object:
-    # Lazy: the file writer pulls in matplotlib, which decoding and simulation do not need.
-    if name == "write_pattern_files":
-        from glassgauge.patterns.files import write_pattern_files
-
-        return write_pattern_files
-    raise AttributeError(f"module 'glassgauge.patterns' has no attribute {name!r}")
-
 
 __all__ = [
     "OUTSIDE_VALUE",

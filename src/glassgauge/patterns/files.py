@@ -20,17 +20,19 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
-from matplotlib.backends.backend_pdf import PdfPages
-from matplotlib.figure import Figure
-from matplotlib.patches import Rectangle
 
 from glassgauge.errors import GlassgaugeError
 from glassgauge.outdir import OutputDir, os_error_message
 from glassgauge.patterns.render import render_pattern
 from glassgauge.patterns.spec import BoardPatternSpec
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Rectangle
 
 __all__ = ["print_pitch_mm", "write_pattern_files"]
 
@@ -72,6 +74,8 @@ def _metadata(spec: BoardPatternSpec, dpi: float) -> dict[str, object]:
 
 def _page(spec: BoardPatternSpec, name: str, index: int) -> Figure:
     """One pattern at physical size (1 figure mm = 1 paper mm)."""
+    from matplotlib.figure import Figure
+
     page_w = spec.width_mm + 2 * _MARGIN_MM
     page_h = spec.height_mm + 2 * _MARGIN_MM + _FOOTER_MM
     fig = Figure(figsize=(page_w / _MM_PER_INCH, page_h / _MM_PER_INCH))
@@ -105,6 +109,8 @@ def _page(spec: BoardPatternSpec, name: str, index: int) -> Figure:
 
 
 def _rect(x: float, y: float, w: float, h: float, *, fill: bool, lw: float) -> Rectangle:
+    """A rectangle in page mm: black where filled, a red outline."""
+    from matplotlib.patches import Rectangle
 
     return Rectangle((x, y), w, h, fill=fill, facecolor="black", edgecolor="red", linewidth=lw)
 
@@ -200,6 +206,8 @@ def _write_files(spec: BoardPatternSpec, out: Path, dpi: float, print_format: st
         if not cv2.imwrite(str(path), img):
             raise GlassgaugeError(f"{path}: could not write the image")
     if print_format == "pdf":
+        from matplotlib.backends.backend_pdf import PdfPages
+
         with PdfPages(out / "board.pdf") as pdf:
             for i, name in enumerate(spec.pattern_names()):
                 pdf.savefig(_page(spec, name, i))
