@@ -6,7 +6,9 @@ import torch
 
 from glassgauge.errors import GlassgaugeError
 from glassgauge.patching import DipParams, fit_dip, patch_depth
-from glassgauge.patching.dip import DipNet, _coarsen, _crop_boxes, bf16_is_native
+from glassgauge.patching.dip import DipNet, bf16_is_native
+from glassgauge.patching.regions import coarsen as _coarsen
+from glassgauge.patching.regions import crop_boxes as _crop_boxes
 
 # A two-level network (stride 4) keeps every fit well under a second.
 TINY = {

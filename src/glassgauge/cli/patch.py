@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from glassgauge.errors import GlassgaugeError
 from glassgauge.outdir import fsync_path, os_error_message
-from glassgauge.patching import DEFAULT_METHOD, METHODS, DipParams, detect_holes, patch_depth
+from glassgauge.patching import CNN_METHODS, DEFAULT_METHOD, METHODS, DipParams, detect_holes, patch_depth
 
 
 def register(subparsers: Any) -> None:
@@ -75,7 +75,11 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--fit-scale", type=int, default=1, help="CNN: fit on a grid this many times coarser (default %(default)s)"
     )
-    p.add_argument("--fp32", action="store_true", help="CNN: fp32 instead of bf16 autocast + channels-last")
+    p.add_argument(
+        "--fp32",
+        action="store_true",
+        help="CNN: fp32 everywhere (default: bf16 autocast only where the CPU or GPU has native bf16)",
+    )
     p.add_argument("--progress", action="store_true", help="CNN: show a progress bar with the loss")
     p.add_argument("--overwrite", action="store_true", help="replace an existing OUT that glassgauge patch wrote")
     p.set_defaults(func=run)
@@ -250,14 +254,14 @@ def run(args: argparse.Namespace) -> int:
         dilate_px=args.dilate_px,
     )
     params: DipParams | None = None
-    if args.method.startswith("cnn"):
+    if args.method in CNN_METHODS:
         params = DipParams(
             seed=args.seed,
             device=args.device,
             progress=args.progress,
             fit_scale=args.fit_scale,
-            autocast_bf16=not args.fp32,
-            channels_last=not args.fp32,
+            # None: bf16 only where it is native (patching.dip.bf16_is_native); emulated bf16 is 10 x slower.
+            autocast_bf16=False if args.fp32 else None,
         )
         if args.steps is not None:
             params = replace(params, steps=args.steps)

@@ -31,25 +31,17 @@ from __future__ import annotations
 import inspect
 from collections.abc import Callable
 from dataclasses import replace
-from typing import TYPE_CHECKING, Any
+from types import ModuleType
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from glassgauge.errors import GlassgaugeError
-from glassgauge.patching.classical import (
-    as_field,
-    fill_biharmonic,
-    fill_bilateral,
-    fill_fgs,
-    fill_gaussian,
-    fill_joint_bilateral,
-    fill_median,
-    fill_ns,
-    fill_telea,
-)
-from glassgauge.patching.holes import as_depth_image, detect_holes, detect_specular
+from glassgauge.patching.classical import as_field
+from glassgauge.patching.holes import depth_sentinels, detect_holes, detect_specular
 from glassgauge.patching.params import DipParams
+from glassgauge.patching.registry import CLASSICAL_METHODS, Filler
 
 if TYPE_CHECKING:
     from glassgauge.patching.dip import DipNet, DipResult, fit_dip, patch_dip
@@ -69,17 +61,19 @@ __all__ = [
     "patch_dip",
 ]
 
-Filler = Callable[..., NDArray[np.floating]]
-
 _TORCH_NAMES = ("DipNet", "DipResult", "fit_dip", "patch_dip")
 
 
-def __getattr__(name: str) -> Any:
-    # torch takes seconds to import: load the CNN module on first use only.
-    if name in _TORCH_NAMES:
-        from glassgauge.patching import dip
+def _dip() -> ModuleType:
+    """The CNN module, imported on first use: torch takes seconds to import."""
+    from glassgauge.patching import dip
 
-        return getattr(dip, name)
+    return dip
+
+
+def __getattr__(name: str) -> object:
+    if name in _TORCH_NAMES:
+        return getattr(_dip(), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
@@ -92,12 +86,11 @@ def _cnn_method(adjust: Callable[[DipParams, ArrayLike | None], DipParams], doc:
         guide: ArrayLike | None = None,
         *,
         params: DipParams | None = None,
-        init_state: dict[str, Any] | None = None,
+        init_state: dict[str, object] | None = None,
     ) -> NDArray[np.floating]:
-        from glassgauge.patching.dip import patch_dip
-
         p = adjust(DipParams() if params is None else params, guide)
-        return patch_dip(values, holes, guide, params=p, init_state=init_state)
+        result: NDArray[np.floating] = _dip().patch_dip(values, holes, guide, params=p, init_state=init_state)
+        return result
 
     cnn_fill.__doc__ = doc
     return cnn_fill
@@ -120,14 +113,7 @@ _cnn_hybrid = _cnn_method(_hybrid, "The CNN correcting a smoothed biharmonic fil
 
 #: Hole fillers by name, each ``(values, holes, guide=None, **params) -> (H, W)`` in the dtype of ``values``.
 METHODS: dict[str, Filler] = {
-    "median": fill_median,
-    "gaussian": fill_gaussian,
-    "bilateral": fill_bilateral,
-    "joint_bilateral": fill_joint_bilateral,
-    "telea": fill_telea,
-    "ns": fill_ns,
-    "biharmonic": fill_biharmonic,
-    "fgs": fill_fgs,
+    **CLASSICAL_METHODS,
     "cnn": _cnn,
     "cnn_guided": _cnn_guided,
     "cnn_hybrid": _cnn_hybrid,
@@ -148,7 +134,7 @@ def fill(
     *,
     method: str = DEFAULT_METHOD,
     guide: ArrayLike | None = None,
-    params: DipParams | dict[str, Any] | None = None,
+    params: DipParams | dict[str, object] | None = None,
 ) -> NDArray[np.floating]:
     """Fill the holes of a scalar field.
 
@@ -200,12 +186,13 @@ def patch_depth(
     *,
     method: str = DEFAULT_METHOD,
     guide: ArrayLike | None = None,
-    params: DipParams | dict[str, Any] | None = None,
-) -> NDArray[np.float32]:
+    params: DipParams | dict[str, object] | None = None,
+) -> NDArray[np.floating]:
     """Fill the holes of a depth image.
 
-    The depth sentinels of ToF drivers (0, negative, NaN, inf) are holes here
-    too, united with ``holes``; then :func:`fill` does the work.
+    A depth image is where the drivers' sentinels live: its 0, negative and
+    non-finite depths are holes too (:func:`~glassgauge.patching.holes.depth_sentinels`),
+    united with ``holes``; then :func:`fill` does the work, in the image's dtype.
 
     Parameters
     ----------
@@ -218,14 +205,13 @@ def patch_depth(
 
     Returns
     -------
-    ndarray of float32, shape (H, W)
-        Valid pixels unchanged (bit-exact), holes filled, in mm.
+    ndarray, shape (H, W)
+        The float dtype of ``depth_mm`` (float32 stays float32, float64 stays
+        float64, integers give float64): valid pixels unchanged (bit-exact),
+        holes filled, in mm.
     """
-    depth = as_depth_image(depth_mm)
+    depth = as_field(depth_mm, "depth_mm")
     mask = np.asarray(holes)
     if mask.shape != depth.shape or mask.dtype != np.bool_:
         raise GlassgaugeError(f"holes: expected a bool mask of shape {depth.shape}, got {mask.dtype} {mask.shape}")
-    with np.errstate(invalid="ignore"):
-        sentinel = ~np.isfinite(depth) | (depth <= 0)
-    filled = fill(depth, mask | sentinel, method=method, guide=guide, params=params)
-    return np.asarray(filled, dtype=np.float32)
+    return fill(depth, mask | depth_sentinels(depth), method=method, guide=guide, params=params)

@@ -55,13 +55,15 @@ import cv2
 import numpy as np
 import torch
 from numpy.typing import ArrayLike, NDArray
-from scipy import ndimage
 from torch import nn
 from tqdm.auto import tqdm
 
 from glassgauge.errors import GlassgaugeError
 from glassgauge.patching.classical import as_field, check_holes, normalize_guide
 from glassgauge.patching.params import DipParams
+from glassgauge.patching.precision import bf16_is_native, resolve_device
+from glassgauge.patching.regions import coarsen, crop_boxes, min_fit_side, padded_side
+from glassgauge.patching.registry import CLASSICAL_METHODS
 
 __all__ = ["DipNet", "DipParams", "DipResult", "bf16_is_native", "fit_dip", "patch_dip"]
 
@@ -190,32 +192,6 @@ class DipNet(nn.Module):
         return self.head(self.features(x, guide))
 
 
-def _resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name.startswith("cuda") and not torch.cuda.is_available():
-        raise GlassgaugeError(f"DipParams.device: {name!r} requested but CUDA is not available")
-    return torch.device(name)
-
-
-def bf16_is_native(device: torch.device) -> bool:
-    """Whether bfloat16 autocast is fast on ``device`` (the default of ``DipParams.autocast_bf16``).
-
-    On CUDA: ``torch.cuda.is_bf16_supported()``. On a CPU: only with native
-    bf16 dot products, AVX-512 BF16 or AMX (``torch.backends.cpu.get_cpu_capability()``
-    at least ``AVX512`` and the CPU's flags); without them oneDNN emulates bf16
-    and a full-frame step of the paper's network took 8 s against 0.7 s in
-    fp32 on a 2-core AVX2 EPYC (docs/patching.md).
-    """
-    if device.type == "cuda":
-        return bool(torch.cuda.is_bf16_supported())
-    if device.type != "cpu" or "AVX512" not in torch.backends.cpu.get_cpu_capability():
-        return False
-    # torch exposes the bf16/AMX flags only privately; a torch without them gets fp32.
-    flags = [getattr(torch.cpu, name, None) for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")]
-    return any(bool(f()) for f in flags if callable(f))
-
-
 def _meshgrid(h: int, w: int) -> NDArray[np.float32]:
     yy, xx = np.meshgrid(np.linspace(-1.0, 1.0, h), np.linspace(-1.0, 1.0, w), indexing="ij")
     return np.stack([xx, yy]).astype(np.float32)
@@ -270,8 +246,37 @@ def fit_dip(
     if isinstance(callback_every, bool) or not isinstance(callback_every, int) or callback_every < 1:
         raise GlassgaugeError(f"callback_every: expected an integer >= 1, got {callback_every!r}")
     inp = _padded_inputs(target, mask, params, extra_inputs, base, guide)
-    device = _resolve_device(params.device)
-    fmt = torch.channels_last if params.channels_last else torch.contiguous_format
+    device = resolve_device(params.device)
+    net = _build_net(inp, params, device, init_state)
+    tensors = _Tensors.of(inp, device, params.channels_last)
+    stopper = _EarlyStopping(params, tensors.unseen)
+    monitor = None
+    if callback is not None:
+
+        def monitor(step: int, loss: float, out: torch.Tensor) -> None:
+            if step % callback_every == 0 or step == params.steps - 1:
+                callback(step, loss, inp.crop(out).cpu().numpy().astype(np.float32))
+
+    deadline = None if params.time_budget_s is None else t0 + params.time_budget_s
+    losses, last_out, out_of_time = _train(net, tensors, params, stopper, deadline, monitor)
+    use_best = stopper.stopped and stopper.best_out is not None
+    final = stopper.best_out if use_best and stopper.best_out is not None else last_out
+    return DipResult(
+        output=np.ascontiguousarray(inp.crop(final).cpu().numpy(), dtype=np.float32),
+        steps_run=len(losses),
+        stopped_early=stopper.stopped,
+        best_step=stopper.best_step if use_best else len(losses) - 1,
+        loss_history=np.asarray(losses, dtype=np.float64),
+        seconds=time.perf_counter() - t0,
+        state_dict={k: v.detach().cpu().clone() for k, v in net.state_dict().items()},
+        out_of_time=out_of_time,
+    )
+
+
+def _build_net(
+    inp: _Padded, params: DipParams, device: torch.device, init_state: dict[str, torch.Tensor] | None
+) -> DipNet:
+    """The network for ``inp``, seeded by ``params.seed`` without touching the global RNG, on ``device``."""
     with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
         torch.manual_seed(params.seed)
         net = DipNet(
@@ -287,70 +292,96 @@ def fit_dip(
     net = net.to(device)
     if params.channels_last:
         net = net.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+    return net
+
+
+@dataclass(frozen=True)
+class _Tensors:
+    """The padded inputs of one fit on the device (``(1, c, H, W)``), and the pixels outside the loss."""
+
+    z: torch.Tensor
+    target: torch.Tensor
+    mask: torch.Tensor
+    base: torch.Tensor | None
+    guide: torch.Tensor | None
+    unseen: torch.Tensor
+    fmt: torch.memory_format
+
+    @classmethod
+    def of(cls, inp: _Padded, device: torch.device, channels_last: bool) -> _Tensors:
+        """Move ``inp`` to ``device`` (the image inputs channels-last when asked)."""
+        fmt = torch.channels_last if channels_last else torch.contiguous_format
+        guide = None
+        if inp.guide is not None:
+            guide = torch.from_numpy(inp.guide)[None, None].to(device).contiguous(memory_format=fmt)
+        return cls(
+            z=torch.from_numpy(inp.z)[None].to(device).contiguous(memory_format=fmt),
+            target=torch.from_numpy(inp.target)[None, None].to(device),
+            mask=torch.from_numpy(inp.mask.astype(np.float32))[None, None].to(device),
+            base=None if inp.base is None else torch.from_numpy(inp.base)[None, None].to(device),
+            guide=guide,
+            unseen=torch.from_numpy(~inp.mask)[None, None].to(device),
+            fmt=fmt,
+        )
+
+
+def _train(
+    net: DipNet,
+    t: _Tensors,
+    params: DipParams,
+    stopper: _EarlyStopping,
+    deadline: float | None,
+    monitor: Callable[[int, float, torch.Tensor], None] | None,
+) -> tuple[list[float], torch.Tensor, bool]:
+    """Adam on the masked loss until ``params.steps``, early stopping or ``deadline``.
+
+    Returns the loss per step, the last output and whether the deadline ended the fit.
+    """
+    device = t.z.device
     gen = torch.Generator(device=device)
     gen.manual_seed(params.seed + 1)
-    z = torch.from_numpy(inp.z)[None].to(device).contiguous(memory_format=fmt)
-    tgt = torch.from_numpy(inp.target)[None, None].to(device)
-    msk = torch.from_numpy(inp.mask.astype(np.float32))[None, None].to(device)
-    n_valid = msk.sum()
-    base_t = None if inp.base is None else torch.from_numpy(inp.base)[None, None].to(device)
-    guide_t = None
-    if inp.guide is not None:
-        guide_t = torch.from_numpy(inp.guide)[None, None].to(device).contiguous(memory_format=fmt)
-    stopper = _EarlyStopping(params, torch.from_numpy(~inp.mask)[None, None].to(device))
+    n_valid = t.mask.sum()
     opt = torch.optim.Adam(net.parameters(), lr=params.lr)
     use_bf16 = bf16_is_native(device) if params.autocast_bf16 is None else params.autocast_bf16
     autocast = (
         torch.autocast(device_type=device.type, dtype=torch.bfloat16) if use_bf16 else contextlib.nullcontext()
     )
-    deadline = None if params.time_budget_s is None else t0 + params.time_budget_s
     last_out: torch.Tensor | None = None
     losses: list[float] = []
-    out_of_time = False
     bar = tqdm(total=params.steps, disable=not params.progress, desc="cnn patch", leave=False)
     try:
         for step in range(params.steps):
             opt.zero_grad(set_to_none=True)
-            zin = z
+            zin = t.z
             if params.input_noise_std > 0:
-                noise = torch.randn(z.shape, generator=gen, device=device)
-                zin = z + params.input_noise_std * noise.contiguous(memory_format=fmt)
+                noise = torch.randn(t.z.shape, generator=gen, device=device)
+                zin = t.z + params.input_noise_std * noise.contiguous(memory_format=t.fmt)
             with autocast:
-                feat = net.features(zin, guide_t)
+                feat = net.features(zin, t.guide)
             # The 1 x 1 output head runs in fp32: bf16's 8-bit mantissa would quantise the depth.
             out = net.head(feat.float())
-            if base_t is not None:
-                out = out + base_t
-            loss = (((out - tgt) * msk) ** 2).sum() / n_valid
+            if t.base is not None:
+                out = out + t.base
+            loss = (((out - t.target) * t.mask) ** 2).sum() / n_valid
             loss.backward()
             opt.step()
             losses.append(float(loss.detach()))
             last_out = out.detach()
             bar.update(1)
             bar.set_postfix(loss=f"{losses[-1]:.2e}")
-            if callback is not None and (step % callback_every == 0 or step == params.steps - 1):
-                callback(step, losses[-1], inp.crop(last_out).cpu().numpy().astype(np.float32))
+            if monitor is not None:
+                monitor(step, losses[-1], last_out)
             if deadline is not None and time.perf_counter() > deadline:
                 # Out of time: the early-stopping best so far stands in for the converged output.
-                stopper.stopped = out_of_time = True
-                break
+                stopper.stopped = True
+                return losses, last_out, True
             if params.early_stopping and stopper.update(step, last_out):
                 break
     finally:
         bar.close()
-    assert last_out is not None  # steps >= 1 is validated
-    use_best = stopper.stopped and stopper.best_out is not None
-    final = stopper.best_out if use_best and stopper.best_out is not None else last_out
-    return DipResult(
-        output=np.ascontiguousarray(inp.crop(final).cpu().numpy(), dtype=np.float32),
-        steps_run=len(losses),
-        stopped_early=stopper.stopped,
-        best_step=stopper.best_step if use_best else len(losses) - 1,
-        loss_history=np.asarray(losses, dtype=np.float64),
-        seconds=time.perf_counter() - t0,
-        state_dict={k: v.detach().cpu().clone() for k, v in net.state_dict().items()},
-        out_of_time=out_of_time,
-    )
+    if last_out is None:  # pragma: no cover - DipParams validates steps >= 1
+        raise GlassgaugeError("DipParams.steps: expected at least one step")
+    return losses, last_out, False
 
 
 @dataclass(frozen=True)
@@ -388,8 +419,8 @@ def _padded_inputs(
         raise GlassgaugeError("mask: no valid pixel to fit")
     h, w = x0.shape
     s = params.stride
-    min_size = _min_size(params)
-    ph, pw = _padded_side(h, s, min_size) - h, _padded_side(w, s, min_size) - w
+    min_size = min_fit_side(params)
+    ph, pw = padded_side(h, s, min_size) - h, padded_side(w, s, min_size) - w
     pads = ((ph // 2, ph - ph // 2), (pw // 2, pw - pw // 2))
     # Reflection needs pad < size; edge mode covers regions smaller than the padding.
     mode: Literal["reflect", "edge"] = "reflect" if max(pads[0]) < h and max(pads[1]) < w else "edge"
@@ -442,81 +473,6 @@ class _EarlyStopping:
         return self.stopped
 
 
-def _min_size(params: DipParams) -> int:
-    """Smallest fitted side: the deepest level must exceed its reflection padding."""
-    return (params.kernel_down // 2 + 1) * params.stride
-
-
-def _padded_side(n: int, stride: int, min_size: int) -> int:
-    """Side length after padding to a multiple of ``stride`` and at least ``min_size``."""
-    return max(-(-n // stride) * stride, min_size)
-
-
-def _padded_area(h: int, w: int, stride: int, min_size: int) -> int:
-    return _padded_side(h, stride, min_size) * _padded_side(w, stride, min_size)
-
-
-def _crop_boxes(
-    holes: NDArray[np.bool_], margin: int | None, stride: int = 64, min_size: int = 192
-) -> list[tuple[slice, slice]]:
-    """Boxes around the holes grown by ``margin``, merged where they overlap.
-
-    Falls back to the full frame when the crops, padded to the network's
-    stride and minimum size, cover at least as many pixels as the padded frame.
-    """
-    h, w = holes.shape
-    if margin is None:
-        return [(slice(0, h), slice(0, w))]
-    boxes = [
-        [
-            max(r.start - margin, 0),
-            min(r.stop + margin, h),
-            max(c.start - margin, 0),
-            min(c.stop + margin, w),
-        ]
-        for r, c in ndimage.find_objects(ndimage.label(holes)[0])
-    ]
-    merged = True
-    while merged:
-        merged = False
-        for i in range(len(boxes)):
-            for j in range(i + 1, len(boxes)):
-                a, b = boxes[i], boxes[j]
-                if a[0] < b[1] and b[0] < a[1] and a[2] < b[3] and b[2] < a[3]:
-                    boxes[i] = [min(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), max(a[3], b[3])]
-                    del boxes[j]
-                    merged = True
-                    break
-            if merged:
-                break
-    # One full-frame fit when it costs no more than the padded crops together.
-    if sum(_padded_area(b[1] - b[0], b[3] - b[2], stride, min_size) for b in boxes) >= _padded_area(
-        h, w, stride, min_size
-    ):
-        return [(slice(0, h), slice(0, w))]
-    return [(slice(b[0], b[1]), slice(b[2], b[3])) for b in boxes]
-
-
-def _coarsen(values: NDArray[np.floating], known: NDArray[np.bool_], f: int) -> tuple[F64, NDArray[np.bool_]]:
-    """Masked ``f x f`` block mean ``sum(m x) / sum(m)`` and the blocks with any known pixel.
-
-    The image is edge-padded to a multiple of ``f``; ``f = 1`` returns the input.
-    """
-    x = np.asarray(values, dtype=np.float64)
-    if f == 1:
-        return x, known
-    h, w = x.shape
-    pad = ((0, (-h) % f), (0, (-w) % f))
-    xp = np.pad(np.where(known, x, 0.0), pad, mode="edge")
-    mp = np.pad(known, pad, mode="edge").astype(np.float64)
-    hb, wb = xp.shape[0] // f, xp.shape[1] // f
-    num = (xp * mp).reshape(hb, f, wb, f).sum(axis=(1, 3))
-    den = mp.reshape(hb, f, wb, f).sum(axis=(1, 3))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean = np.where(den > 0, num / np.maximum(den, 1e-300), 0.0)
-    return mean, den > 0
-
-
 def patch_dip(
     values: ArrayLike,
     holes: ArrayLike,
@@ -557,19 +513,10 @@ def patch_dip(
         return depth.copy()
     wants_guide = p.use_guide or p.guide_decoder
     gimg = normalize_guide(guide, depth.shape, hole) if (guide is not None and wants_guide) else None
-    base_full: NDArray[np.float64] | None = None
-    if p.base is not None:
-        from glassgauge.patching import CNN_METHODS, METHODS  # the registry imports this module
-
-        if p.base not in METHODS or p.base in CNN_METHODS:
-            raise GlassgaugeError(f"DipParams.base: expected a classical method name, got {p.base!r}")
-        base_full = METHODS[p.base](depth, hole, guide).astype(np.float64)
-        if p.base_sigma_px > 0:
-            blurred = cv2.GaussianBlur(base_full, (0, 0), p.base_sigma_px, borderType=cv2.BORDER_REFLECT)
-            base_full = np.asarray(blurred, dtype=np.float64)
+    base_full = None if p.base is None else _base_fill(depth, hole, guide, p)
     out = depth.copy()
     # Padded areas are compared at the fitted (coarse) resolution.
-    boxes = _crop_boxes(hole, p.crop_margin_px, p.stride * p.fit_scale, _min_size(p) * p.fit_scale)
+    boxes = crop_boxes(hole, p.crop_margin_px, p.stride * p.fit_scale, min_fit_side(p) * p.fit_scale)
     for index, (rs, cs) in enumerate(boxes):
         sub = depth[rs, cs].astype(np.float64)
         known = ~hole[rs, cs]
@@ -582,14 +529,14 @@ def patch_dip(
             return 0.1 + 0.8 * (a - lo) / span
 
         f = p.fit_scale
-        target, fit_known = _coarsen(np.where(known, norm(sub), 0.0), known, f)
+        target, fit_known = coarsen(np.where(known, norm(sub), 0.0), known, f)
         extra = []
-        gsub = None if gimg is None else _coarsen(gimg[rs, cs], np.ones_like(known), f)[0]
+        gsub = None if gimg is None else coarsen(gimg[rs, cs], np.ones_like(known), f)[0]
         if gsub is not None and p.use_guide:
             extra.append(gsub)
         base = None
         if base_full is not None:
-            base = _coarsen(norm(base_full[rs, cs]), np.ones_like(known), f)[0]
+            base = coarsen(norm(base_full[rs, cs]), np.ones_like(known), f)[0]
             extra.append(np.clip(base, -0.5, 1.5))
         fit_params = p
         if p.time_budget_s is not None:
@@ -616,3 +563,16 @@ def patch_dip(
     if not np.isfinite(out).all():
         raise GlassgaugeError("CNN patching produced non-finite values; try a smaller lr")
     return out
+
+
+def _base_fill(
+    depth: NDArray[np.floating], hole: NDArray[np.bool_], guide: ArrayLike | None, p: DipParams
+) -> NDArray[np.float64]:
+    """The hybrid mode's base: the classical fill ``p.base``, Gaussian-smoothed by ``p.base_sigma_px``."""
+    if p.base not in CLASSICAL_METHODS:
+        raise GlassgaugeError(f"DipParams.base: expected a classical method name, got {p.base!r}")
+    base_full = CLASSICAL_METHODS[p.base](depth, hole, guide).astype(np.float64)
+    if p.base_sigma_px > 0:
+        blurred = cv2.GaussianBlur(base_full, (0, 0), p.base_sigma_px, borderType=cv2.BORDER_REFLECT)
+        base_full = np.asarray(blurred, dtype=np.float64)
+    return np.asarray(base_full, dtype=np.float64)

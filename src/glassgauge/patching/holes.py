@@ -33,7 +33,7 @@ from glassgauge.errors import GlassgaugeError
 from glassgauge.patterns.decode import ir_levels
 from glassgauge.patterns.spec import BoardPatternSpec
 
-__all__ = ["IR_NOISE_FLOOR_REL", "as_depth_image", "detect_holes", "detect_specular", "ir_gain"]
+__all__ = ["IR_NOISE_FLOOR_REL", "as_depth_image", "depth_sentinels", "detect_holes", "detect_specular", "ir_gain"]
 
 F64 = NDArray[np.float64]
 
@@ -59,6 +59,31 @@ def as_depth_image(depth_mm: ArrayLike, name: str = "depth_mm") -> NDArray[np.fl
     if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
         raise GlassgaugeError(f"{name}: expected real numbers in mm, got dtype {arr.dtype}")
     return arr.astype(np.float32, copy=False)
+
+
+def depth_sentinels(depth_mm: NDArray[np.floating]) -> NDArray[np.bool_]:
+    """Pixels whose depth is a driver's "no depth" value: not finite, 0 or negative.
+
+    ToF drivers write 0 (libfreenect2, the Kinect SDKs, pyk4a), NaN or inf
+    for the pixels they could not measure, and no real depth is <= 0. This
+    rule belongs to depth images only: the functions that read them
+    (:func:`detect_holes`, :func:`glassgauge.patching.patch_depth`, the
+    depth averages of :func:`detect_specular`) apply it, while the fillers
+    (:func:`glassgauge.patching.fill`) take an explicit mask and treat every
+    value, 0 and negative ones included, as data.
+
+    Parameters
+    ----------
+    depth_mm : ndarray of float, shape (...)
+        Depth in mm, any float dtype.
+
+    Returns
+    -------
+    ndarray of bool, same shape
+        ``True`` where the depth is a sentinel.
+    """
+    with np.errstate(invalid="ignore"):
+        return np.asarray(~np.isfinite(depth_mm) | (depth_mm <= 0), dtype=bool)
 
 
 def _nanmedian3x3(depth: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -87,7 +112,8 @@ def detect_holes(
     Parameters
     ----------
     depth_mm : array_like, shape (H, W)
-        Depth map in mm; 0, negative, NaN and inf mean invalid.
+        Depth map in mm; 0, negative, NaN and inf are the drivers' sentinels
+        for "no depth" (:func:`depth_sentinels`).
     valid : array_like of bool, shape (H, W), optional
         The sensor's validity flags (``True`` = valid), where the capture has them.
     range_mm : (float, float) or None
@@ -104,8 +130,7 @@ def detect_holes(
         ``True`` where the depth is a hole.
     """
     depth = as_depth_image(depth_mm)
-    with np.errstate(invalid="ignore"):
-        holes = ~np.isfinite(depth) | (depth <= 0)
+    holes = depth_sentinels(depth)
     if range_mm is not None:
         lo, hi = (float(r) for r in range_mm)
         if not (np.isfinite(lo) and np.isfinite(hi) and 0 <= lo < hi):
@@ -153,8 +178,7 @@ def _depth_mean_sigma(depth_mm: ArrayLike, name: str, shape: tuple[int, ...], st
             f"{name}: expected depth of shape (N, H, W) or (H, W) with (H, W) = {shape}, got {arr.shape}"
         )
     arr = arr[:, ::step, ::step].astype(np.float64)
-    with np.errstate(invalid="ignore"):
-        ok = np.isfinite(arr) & (arr > 0)
+    ok = ~depth_sentinels(arr)
     n = ok.sum(axis=0)
     mean = np.where(ok, arr, 0.0).sum(axis=0) / np.maximum(n, 1)
     dev = np.where(ok, arr - mean, 0.0)
