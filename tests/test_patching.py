@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from glassgauge.errors import GlassgaugeError
-from glassgauge.patching import METHODS, DipParams, detect_holes, patch_depth
+from glassgauge.patching import METHODS, DipParams, detect_holes, fill, patch_depth
+from glassgauge.patching.holes import depth_sentinels
 from glassgauge.patching.classical import normalize_guide
 
 CLASSICAL = [m for m in METHODS if not m.startswith("cnn")]
@@ -368,3 +369,56 @@ def test_detect_specular_bad_inputs():
         detect_specular(obj, ref, spec, dilate_px=-1)
     with pytest.raises(GlassgaugeError, match="depth_object_mm"):
         detect_specular(obj, ref, spec, depth_object_mm=np.ones((2, 3)), depth_reference_mm=np.ones((H, W)))
+
+
+# ---------------------------------------------------------------- the fill contract: explicit mask, input dtype
+
+
+def _signed_field():
+    # An excess-path-like field around zero: zeros and negative values are data.
+    y, x = _grid()
+    return -1.0 + 0.02 * x + 0.01 * y
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("method", CLASSICAL)
+def test_fill_keeps_the_dtype_and_every_value_outside_the_mask(method, dtype):
+    values = _signed_field().astype(dtype)
+    values[3, 3], values[60, 5] = 0.0, -0.0
+    holes = _round_hole(r=6)
+    assert (values[~holes] <= 0).sum() > 1000  # many zero or negative values outside the mask
+    out = fill(np.where(holes, np.nan, values).astype(dtype), holes, method=method, guide=_guide())
+    assert out.dtype == dtype
+    np.testing.assert_array_equal(out[~holes], values[~holes])
+    assert np.isfinite(out[holes]).all()
+
+
+@pytest.mark.parametrize("method", CLASSICAL)
+def test_fill_round_trip_on_a_plane_in_float64(method):
+    # A plane with holes comes back as the plane: biharmonic exactly (far below the float32 step of
+    # these values, so no float32 round trip), the window fillers within slope times radius.
+    truth = _signed_field() + 1000.0
+    radius = 6
+    holes = _round_hole(r=radius) | _round_hole(10, 70, 3)
+    out = fill(np.where(holes, np.nan, truth), holes, method=method, guide=_guide())
+    assert out.dtype == np.float64
+    err = np.abs(out[holes] - truth[holes]).max()
+    tol = 1e-7 if method == "biharmonic" else 1.25 * np.hypot(0.02, 0.01) * radius
+    assert err < tol
+    if method == "biharmonic":
+        assert err < np.spacing(np.float32(1000.0))
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64, np.uint16])
+def test_patch_depth_keeps_the_dtype_and_treats_depth_sentinels_as_holes(dtype):
+    d = _plane().astype(np.float64)
+    d[5, 5] = 0.0
+    out = patch_depth(d.astype(dtype), np.zeros((H, W), bool), method="biharmonic")
+    assert out.dtype == (np.float64 if dtype == np.uint16 else dtype)
+    assert out[5, 5] == pytest.approx(_plane()[5, 5], abs=1.0)
+    np.testing.assert_array_equal(np.delete(out.ravel(), 5 * W + 5), np.delete(d.astype(dtype).ravel(), 5 * W + 5))
+
+
+def test_depth_sentinels_are_zero_negative_and_non_finite():
+    d = np.array([[800.0, 0.0, -3.0], [np.nan, np.inf, 1e-3]])
+    np.testing.assert_array_equal(depth_sentinels(d), [[False, True, True], [True, True, False]])

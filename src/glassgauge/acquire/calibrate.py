@@ -26,11 +26,11 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from glassgauge.camera import Intrinsics
 from glassgauge.errors import GlassgaugeError
@@ -103,18 +103,18 @@ class TargetSpec:
         grid = np.mgrid[0:nx, 0:ny].T.reshape(-1, 2) * self.square_mm
         return np.hstack([grid, np.zeros((len(grid), 1))]).astype(np.float32)
 
-    def charuco_board(self) -> Any:
+    def charuco_board(self) -> cv2.aruco.CharucoBoard:
         """The OpenCV ``CharucoBoard`` (square and marker sizes in mm)."""
         dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
         return cv2.aruco.CharucoBoard((self.cols, self.rows), self.square_mm, self.marker_mm, dictionary)
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         """Plain-JSON form."""
         return {"kind": self.kind, "cols": self.cols, "rows": self.rows, "square_mm": self.square_mm,
                 "marker_mm": self.marker_mm, "dictionary": self.dictionary}
 
 
-def to_uint8(image: Any) -> NDArray[np.uint8]:
+def to_uint8(image: ArrayLike) -> NDArray[np.uint8]:
     """An image of any real dtype as 8-bit grey, stretched between its 0.5 and 99.5 percentiles."""
     img = np.asarray(image)
     if img.ndim == 3:
@@ -133,7 +133,7 @@ def to_uint8(image: Any) -> NDArray[np.uint8]:
     return np.clip(np.round(255.0 * (np.nan_to_num(f, nan=lo) - lo) / (hi - lo)), 0, 255).astype(np.uint8)
 
 
-def detect_corners(image: Any, target: TargetSpec) -> tuple[NDArray[np.float32], NDArray[np.float32]] | None:
+def detect_corners(image: ArrayLike, target: TargetSpec) -> tuple[NDArray[np.float32], NDArray[np.float32]] | None:
     """Object points (mm, z = 0) and image points (px) of one view, or None when not found."""
     gray = to_uint8(image)
     if target.kind == "chessboard":
@@ -148,7 +148,8 @@ def detect_corners(image: Any, target: TargetSpec) -> tuple[NDArray[np.float32],
     ch_corners, ch_ids, _, _ = cv2.aruco.CharucoDetector(board).detectBoard(gray)
     if ch_ids is None or len(ch_ids) < 6:
         return None
-    obj, img = board.matchImagePoints(ch_corners, ch_ids)
+    # The stubs ask for a sequence of corners; cv2 takes the (N, 1, 2) array detectBoard returns.
+    obj, img = board.matchImagePoints(ch_corners, ch_ids)  # type: ignore[call-overload]
     return obj.reshape(-1, 3).astype(np.float32), img.reshape(-1, 2).astype(np.float32)
 
 
@@ -205,7 +206,7 @@ def radial_monotonic_to_corners(intr: Intrinsics) -> bool:
 
 
 def calibrate_intrinsics(
-    images: Sequence[Any], target: TargetSpec, *, fix_k3: bool = False, min_views: int = 3
+    images: Sequence[ArrayLike], target: TargetSpec, *, fix_k3: bool = False, min_views: int = 3
 ) -> CalibrationResult:
     """Intrinsics of one camera from views of a flat target.
 

@@ -13,12 +13,11 @@ import importlib
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from types import ModuleType
-from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
-from glassgauge.capture import SensorInfo
+from glassgauge.capture import GroundTruth, SensorInfo
 from glassgauge.errors import GlassgaugeError
 
 __all__ = ["Camera", "DepthFrame", "import_sdk"]
@@ -103,15 +102,15 @@ class Camera(ABC):
     def grab_ir(self) -> F32:
         """The next IR image, shape ``(H, W)`` float32, sensor units."""
 
-    def device_metadata(self) -> dict[str, Any]:
+    def device_metadata(self) -> dict[str, object]:
         """Serial number, firmware, temperature, ... where the SDK gives them (JSON-serialisable)."""
         return {}
 
-    def status(self) -> dict[str, Any]:
+    def status(self) -> dict[str, object]:
         """What changes during a session (temperature, ...), recorded with every step."""
         return {}
 
-    def ground_truth(self, positions: list[str]) -> Any:
+    def ground_truth(self, positions: list[str]) -> GroundTruth | None:
         """Exact ground truth of the recorded positions (only simulated devices have it)."""
         return None
 
@@ -123,7 +122,7 @@ class Camera(ABC):
         self.close()
 
 
-def check_frame(arr: Any, shape: tuple[int, int], what: str) -> F32:
+def check_frame(arr: ArrayLike | None, shape: tuple[int, int], what: str) -> F32:
     """A frame from an SDK as float32 ``(H, W)``, refusing one of the wrong size."""
     if arr is None:
         raise GlassgaugeError(f"{what}: the device returned no image (is that stream enabled in this mode?)")

@@ -40,10 +40,10 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, fields
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 
 from glassgauge.camera import Intrinsics, pixel_rays
@@ -193,7 +193,7 @@ class GateResult:
         """Whether the gate failed."""
         return self.status == "fail"
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         """Plain-JSON form (NaN as null)."""
         def num(v: float) -> float | None:
             return float(v) if math.isfinite(v) else None
@@ -202,7 +202,7 @@ class GateResult:
                 "message": self.message}
 
 
-def _image(arr: Any, name: str, ndim: int) -> NDArray[np.float64]:
+def _image(arr: ArrayLike, name: str, ndim: int) -> NDArray[np.float64]:
     a = np.asarray(arr, dtype=np.float64)
     if a.ndim != ndim:
         raise GlassgaugeError(f"{name}: expected a {ndim}-d array, got shape {a.shape}")
@@ -215,7 +215,7 @@ def _contrast(white: F64, black: F64) -> F64:
     return np.where(np.isfinite(c), c, 0.0)
 
 
-def board_mask(white_ir: Any, black_ir: Any, params: GateParams | None = None) -> B:
+def board_mask(white_ir: ArrayLike, black_ir: ArrayLike, params: GateParams | None = None) -> B:
     """Board pixels: ``(W - B) / (W + B) > board_contrast``, eroded by ``erode_px``.
 
     Parameters
@@ -249,7 +249,7 @@ def _status(ok: bool) -> Status:
     return "pass" if ok else "fail"
 
 
-def nir_modulation(white_ir: Any, black_ir: Any, params: GateParams | None = None) -> GateResult:
+def nir_modulation(white_ir: ArrayLike, black_ir: ArrayLike, params: GateParams | None = None) -> GateResult:
     """Does the display modulate the camera's 850 nm light? Share of the image with board contrast."""
     p = params or GateParams()
     w = _image(white_ir, "white_ir", 2)
@@ -269,7 +269,9 @@ def nir_modulation(white_ir: Any, black_ir: Any, params: GateParams | None = Non
     return GateResult("nir_modulation", _status(ok), frac, p.min_board_fraction, msg)
 
 
-def saturation(white_ir: Any, mask: Any, saturation_level: float, params: GateParams | None = None) -> GateResult:
+def saturation(
+    white_ir: ArrayLike, mask: ArrayLike, saturation_level: float, params: GateParams | None = None
+) -> GateResult:
     """Share of board pixels at or above the IR saturation level under the white pattern."""
     p = params or GateParams()
     w = _image(white_ir, "white_ir", 2)
@@ -285,7 +287,9 @@ def saturation(white_ir: Any, mask: Any, saturation_level: float, params: GatePa
     return GateResult("saturation", _status(ok), frac, p.max_saturated_fraction, msg)
 
 
-def pattern_contrast(ir: Any, spec: BoardPatternSpec, mask: Any, params: GateParams | None = None) -> GateResult:
+def pattern_contrast(
+    ir: ArrayLike, spec: BoardPatternSpec, mask: ArrayLike, params: GateParams | None = None
+) -> GateResult:
     """Contrast of every Gray pattern relative to white - black, median over the board.
 
     With inverses ``|I_b - I_bi| / (I_W - I_B)``, otherwise ``2 |I_b - (I_W + I_B) / 2| / (I_W - I_B)``.
@@ -337,7 +341,7 @@ def pattern_contrast(ir: Any, spec: BoardPatternSpec, mask: Any, params: GatePar
     return GateResult("pattern_contrast", "pass", worst, p.min_pattern_contrast, f"pattern contrast: {listing}")
 
 
-def depth_validity(depth_mm: Any, mask: Any, minimum: float) -> GateResult:
+def depth_validity(depth_mm: ArrayLike, mask: ArrayLike, minimum: float) -> GateResult:
     """Share of board pixels with valid depth (> 0, finite) in at least half of the frames."""
     d = _image(depth_mm, "depth_mm", 3)
     m = np.asarray(mask, dtype=bool)
@@ -353,7 +357,7 @@ def depth_validity(depth_mm: Any, mask: Any, minimum: float) -> GateResult:
 
 
 def decode_fraction(
-    ir: Any, spec: BoardPatternSpec, mask: Any, minimum: float, saturation_level: float | None = 65535.0
+    ir: ArrayLike, spec: BoardPatternSpec, mask: ArrayLike, minimum: float, saturation_level: float | None = 65535.0
 ) -> GateResult:
     """Share of board pixels that :func:`glassgauge.patterns.decode_board` decodes."""
     m = np.asarray(mask, dtype=bool)
@@ -382,14 +386,18 @@ class Plane:
     spread_mm: float
     outlier_fraction: float
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         """Plain-JSON form."""
         return {"normal": list(self.normal), "d_mm": self.d_mm, "spread_mm": self.spread_mm,
                 "outlier_fraction": self.outlier_fraction}
 
 
 def board_plane(
-    depth_mm: Any, mask: Any, intrinsics: Intrinsics, depth_convention: str = "z", params: GateParams | None = None
+    depth_mm: ArrayLike,
+    mask: ArrayLike,
+    intrinsics: Intrinsics,
+    depth_convention: str = "z",
+    params: GateParams | None = None,
 ) -> Plane | None:
     """Robust plane through the board's median depth (:func:`glassgauge.patterns.fit_plane_robust`).
 
@@ -473,7 +481,7 @@ def board_moved(
     return GateResult("board_moved", _status(ok), err, tol, msg)
 
 
-def depth_drift(median_depth_mm: Any, times_s: Any, params: GateParams | None = None) -> GateResult:
+def depth_drift(median_depth_mm: ArrayLike, times_s: ArrayLike, params: GateParams | None = None) -> GateResult:
     """Drift of the board's median depth: slope over time and change over the recording.
 
     ``median_depth_mm[k]`` is the board's median depth in frame ``k`` at ``times_s[k]``.
@@ -505,7 +513,7 @@ def depth_drift(median_depth_mm: Any, times_s: Any, params: GateParams | None = 
                       p.max_drift_mm_per_min if span >= 60.0 else p.max_drift_mm, msg)
 
 
-def median_depths(depth_mm: Any, mask: Any) -> F64:
+def median_depths(depth_mm: ArrayLike, mask: ArrayLike) -> F64:
     """Median valid depth of the board in each frame, shape ``(N,)`` (NaN where none)."""
     d = _image(depth_mm, "depth_mm", 3)
     m = np.asarray(mask, dtype=bool)
@@ -519,11 +527,11 @@ def median_depths(depth_mm: Any, mask: Any) -> F64:
 
 
 def object_present(
-    ref_depth_mm: Any,
-    obj_depth_mm: Any,
-    ref_white_ir: Any,
-    obj_white_ir: Any,
-    mask: Any,
+    ref_depth_mm: ArrayLike,
+    obj_depth_mm: ArrayLike,
+    ref_white_ir: ArrayLike,
+    obj_white_ir: ArrayLike,
+    mask: ArrayLike,
     params: GateParams | None = None,
 ) -> GateResult:
     """The object changes part of the board's view, and nothing else moved.

@@ -217,7 +217,7 @@ class K4ACamera(Camera):
         cap = self._capture("PASSIVE_IR" if self.ir_mode == "passive" else self.depth_mode)
         return check_frame(cap.ir, self.sensor_info().shape, "K4A IR")
 
-    def device_metadata(self) -> dict[str, Any]:
+    def device_metadata(self) -> dict[str, object]:
         meta: dict[str, Any] = {"sdk": "pyk4a", "depth_mode": self.depth_mode, "ir_mode": self.ir_mode,
                                 "device_id": self.device_id, "intrinsics": "factory calibration (depth camera)",
                                 "intrinsics_fit_rms_px": self._fit_rms_px}
@@ -230,7 +230,7 @@ class K4ACamera(Camera):
         meta.update(self.status())
         return meta
 
-    def status(self) -> dict[str, Any]:
+    def status(self) -> dict[str, object]:
         """The sensor's temperature from the IMU sample, degrees C (None where the device has none)."""
         if self._dev is None:
             return {}

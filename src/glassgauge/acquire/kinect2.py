@@ -139,7 +139,7 @@ class Kinect2Camera(Camera):
         _, ir, _ = self._frames()
         return ir
 
-    def device_metadata(self) -> dict[str, Any]:
+    def device_metadata(self) -> dict[str, object]:
         return {"sdk": "pylibfreenect2", "pipeline": self.pipeline, "serial": self.serial,
                 "firmware": self._firmware, "temperature_c": None,
                 "intrinsics": "factory IR camera parameters (getIrCameraParams)",

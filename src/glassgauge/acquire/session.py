@@ -27,20 +27,13 @@ name before it is complete.
 
 from __future__ import annotations
 
-import datetime as _dt
-import hashlib
-import io
-import json
-import math
 import os
 import shutil
-import tempfile
 import time
-import zlib
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
@@ -49,13 +42,16 @@ from glassgauge.acquire import gates as G
 from glassgauge.acquire.device import Camera
 from glassgauge.acquire.display import Display
 from glassgauge.acquire.operator import Action, Operator
+from glassgauge.acquire.plan import PositionPlan, SessionPlan, WarmupPlan, step_id
 from glassgauge.acquire.stage import Stage
+from glassgauge.acquire.state import STATE_FORMAT, STATE_VERSION, SessionState, Step, utc
 from glassgauge.camera import Intrinsics
-from glassgauge.capture import BoardPosition, CaptureSet, Condition, Material, SensorInfo, write_capture
+from glassgauge.capture import BoardPosition, CaptureSet, Condition, SensorInfo, write_capture
 from glassgauge.errors import GlassgaugeError
-from glassgauge.patterns import BoardPatternSpec
 
 __all__ = [
+    "STATE_FORMAT",
+    "STATE_VERSION",
     "AcquisitionGateError",
     "PositionPlan",
     "Rig",
@@ -64,11 +60,6 @@ __all__ = [
     "run_session",
     "state_dir_for",
 ]
-
-STATE_FORMAT = "glassgauge-acquire-state"
-STATE_VERSION = 1
-_STATE_FILE = "state.json"
-
 
 class AcquisitionGateError(GlassgaugeError):
     """A quality gate failed; ``results`` holds every gate of the step."""
@@ -82,184 +73,6 @@ class AcquisitionGateError(GlassgaugeError):
             f"step {step!r}: {len(failed)} quality gate(s) failed; nothing of this step was kept, "
             f"fix the cause and rerun the same command (it resumes here):\n{lines}"
         )
-
-
-@dataclass(frozen=True)
-class PositionPlan:
-    """One board position: its name (a directory in the capture) and stage reading, mm."""
-
-    name: str
-    stage_mm: float
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.stage_mm, int | float) or isinstance(self.stage_mm, bool) or not math.isfinite(
-            self.stage_mm
-        ):
-            raise GlassgaugeError(f"positions[{self.name}].stage_mm: expected a finite number, got {self.stage_mm!r}")
-        object.__setattr__(self, "stage_mm", float(self.stage_mm))
-
-
-@dataclass(frozen=True)
-class WarmupPlan:
-    """Frames grabbed before the first step to measure the sensor's drift (0: no check).
-
-    ``frames`` depth frames, ``interval_s`` apart (a 10-minute window: 11 frames
-    60 s apart) judged by :func:`glassgauge.acquire.gates.depth_drift`.
-    """
-
-    frames: int = 0
-    interval_s: float = 0.0
-
-    def __post_init__(self) -> None:
-        if isinstance(self.frames, bool) or not isinstance(self.frames, int) or self.frames < 0:
-            raise GlassgaugeError(f"warmup.frames: expected a non-negative integer, got {self.frames!r}")
-        if not (isinstance(self.interval_s, int | float) and math.isfinite(self.interval_s) and self.interval_s >= 0):
-            raise GlassgaugeError(f"warmup.interval_s: expected a non-negative number, got {self.interval_s!r}")
-        if self.frames and self.frames < 3:
-            raise GlassgaugeError(f"warmup.frames: expected 0 or at least 3 frames, got {self.frames}")
-
-
-def _default_positions() -> tuple[PositionPlan, ...]:
-    return (PositionPlan("near", 0.0), PositionPlan("far", 150.0))
-
-
-@dataclass(frozen=True)
-class SessionPlan:
-    """What a session records.
-
-    Parameters
-    ----------
-    positions : tuple of PositionPlan
-        At least 2 board positions, in recording order.
-    n_frames : int
-        Depth frames per condition.
-    ir_frames : int
-        IR images averaged per pattern.
-    board : BoardPatternSpec
-        The patterns the board shows.
-    material : Material
-        Refractive indices, when known.
-    depth_pattern : str
-        Pattern shown while depth frames are grabbed ("white": dark stripes
-        lower the ToF amplitude and raise the depth noise).
-    stage_direction : {1, -1}
-        +1 when a larger stage reading moves the board away from the camera.
-    warmup : WarmupPlan
-        Drift check before the first step of each run.
-    gates : GateParams
-        Thresholds of the quality gates.
-    gate_policy : {"stop", "record"}
-        Stop at a failed gate, or record it in the metadata and go on.
-    metadata : dict
-        Free-form (operator, object, notes, ``mount``, ``nominal_thickness_mm``).
-    """
-
-    positions: tuple[PositionPlan, ...] = field(default_factory=_default_positions)
-    n_frames: int = 30
-    ir_frames: int = 1
-    board: BoardPatternSpec = field(default_factory=BoardPatternSpec)
-    material: Material = field(default_factory=Material)
-    depth_pattern: str = "white"
-    stage_direction: int = 1
-    warmup: WarmupPlan = field(default_factory=WarmupPlan)
-    gates: G.GateParams = field(default_factory=G.GateParams)
-    gate_policy: Literal["stop", "record"] = "stop"
-    metadata: dict[str, Any] = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        positions = tuple(self.positions)
-        if len(positions) < 2 or not all(isinstance(p, PositionPlan) for p in positions):
-            raise GlassgaugeError("positions: expected at least 2 board positions (name and stage_mm)")
-        names = [p.name.lower() for p in positions]
-        if len(set(names)) != len(names):
-            raise GlassgaugeError(f"positions: expected unique names, got {[p.name for p in positions]}")
-        object.__setattr__(self, "positions", positions)
-        for name in ("n_frames", "ir_frames"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise GlassgaugeError(f"{name}: expected a positive integer, got {v!r}")
-        if self.depth_pattern not in self.board.pattern_names():
-            raise GlassgaugeError(f"depth_pattern: expected one of the board's patterns, got {self.depth_pattern!r}")
-        if self.stage_direction not in (1, -1):
-            raise GlassgaugeError(
-                f"stage_direction: expected 1 (away from the camera) or -1, got {self.stage_direction!r}"
-            )
-        if self.gate_policy not in ("stop", "record"):
-            raise GlassgaugeError(f"gate_policy: expected 'stop' or 'record', got {self.gate_policy!r}")
-        try:
-            object.__setattr__(self, "metadata", json.loads(json.dumps(dict(self.metadata), allow_nan=False)))
-        except (TypeError, ValueError) as exc:
-            raise GlassgaugeError(f"metadata: expected a JSON object without NaN ({exc})") from exc
-        # Position names become directories of the capture: the capture's own rule decides.
-        dummy = Condition(np.zeros((1, 1, 1), np.float32), np.zeros((1, 1, 1), np.float32))
-        for p in positions:
-            try:
-                BoardPosition(p.name, p.stage_mm, dummy, dummy)
-            except GlassgaugeError as exc:
-                raise GlassgaugeError(f"positions: {exc}") from exc
-
-    @property
-    def steps(self) -> list[tuple[str, PositionPlan]]:
-        """``(condition, position)`` in recording order: references first, then the object."""
-        return [("reference", p) for p in self.positions] + [("object", p) for p in self.positions]
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain-JSON form (the session file's content)."""
-        return {
-            "positions": [{"name": p.name, "stage_mm": p.stage_mm} for p in self.positions],
-            "n_frames": self.n_frames,
-            "ir_frames": self.ir_frames,
-            "board": self.board.to_dict(),
-            "material": self.material.to_dict(),
-            "depth_pattern": self.depth_pattern,
-            "stage_direction": self.stage_direction,
-            "warmup": {"frames": self.warmup.frames, "interval_s": self.warmup.interval_s},
-            "gates": self.gates.to_dict(),
-            "gate_policy": self.gate_policy,
-            "metadata": self.metadata,
-        }
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> SessionPlan:
-        """Build from :meth:`to_dict` output; missing fields take defaults, unknown ones are errors."""
-        if not isinstance(data, Mapping):
-            raise GlassgaugeError(f"session plan: expected a JSON object, got {type(data).__name__}")
-        known = set(cls.__dataclass_fields__)
-        unknown = set(data) - known
-        if unknown:
-            raise GlassgaugeError(f"session plan: unknown field(s) {sorted(unknown)}; expected some of {sorted(known)}")
-        kw: dict[str, Any] = dict(data)
-        try:
-            if "positions" in kw:
-                kw["positions"] = tuple(PositionPlan(str(p["name"]), p["stage_mm"]) for p in kw["positions"])
-            if "board" in kw:
-                kw["board"] = BoardPatternSpec.from_dict(dict(kw["board"]))
-            if "material" in kw:
-                kw["material"] = Material(**dict(kw["material"] or {}))
-            if "warmup" in kw:
-                kw["warmup"] = WarmupPlan(**dict(kw["warmup"]))
-            if "gates" in kw:
-                kw["gates"] = G.GateParams(**dict(kw["gates"]))
-        except (KeyError, TypeError) as exc:
-            raise GlassgaugeError(f"session plan: malformed field ({exc})") from exc
-        return cls(**kw)
-
-    @classmethod
-    def from_file(cls, path: str | os.PathLike[str]) -> SessionPlan:
-        """Read a session file (JSON of :meth:`to_dict`)."""
-        p = Path(path)
-        try:
-            data = json.loads(p.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise GlassgaugeError(f"session file {p}: expected a readable JSON file ({exc})") from exc
-        try:
-            return cls.from_dict(data)
-        except GlassgaugeError as exc:
-            raise GlassgaugeError(f"session file {p}: {exc}") from exc
-
-    def fingerprint(self) -> str:
-        """SHA-256 of the plan: a resumed session must have the same."""
-        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
 
 
 @dataclass
@@ -276,116 +89,6 @@ def state_dir_for(out: str | os.PathLike[str]) -> Path:
     """The state directory of a session writing ``out``: ``.<name>.acquire`` beside it."""
     p = Path(out).absolute()
     return p.parent / f".{p.name}.acquire"
-
-
-def _utc(t: float) -> str:
-    return _dt.datetime.fromtimestamp(t, tz=_dt.UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
-
-
-def _write_atomic(path: Path, payload: bytes) -> None:
-    """Write ``payload`` to a temporary sibling, flush it, rename it over ``path``."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(payload)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _crc(payload: bytes) -> str:
-    return f"crc32:{zlib.crc32(payload) & 0xFFFFFFFF:08x}"
-
-
-@dataclass
-class _Step:
-    depth_mm: np.ndarray
-    times_s: np.ndarray
-    ir: np.ndarray
-    stage_reading_mm: float
-
-
-class _State:
-    """The state directory: ``state.json`` and one ``.npz`` per finished step."""
-
-    def __init__(self, root: Path, plan: SessionPlan) -> None:
-        self.root = root
-        self.plan = plan
-        self.data: dict[str, Any] = {}
-
-    def load_or_create(self, sensor: SensorInfo, device: dict[str, Any], now: float) -> bool:
-        """Load an existing state (True) or create a new one (False)."""
-        path = self.root / _STATE_FILE
-        if path.is_file():
-            try:
-                data = json.loads(path.read_text(encoding="utf-8"))
-            except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-                raise GlassgaugeError(f"{path}: the saved session state is unreadable ({exc}); move it away") from exc
-            if data.get("format") != STATE_FORMAT or data.get("version") != STATE_VERSION:
-                raise GlassgaugeError(f"{path}: not a glassgauge acquisition state of version {STATE_VERSION}")
-            if data.get("plan_sha256") != self.plan.fingerprint():
-                raise GlassgaugeError(
-                    f"{path}: the saved session was recorded with a different plan (positions, frames, board, "
-                    "gates or metadata differ); rerun it with the same options, or remove that directory to start "
-                    "over"
-                )
-            if data.get("sensor") != sensor.to_dict():
-                raise GlassgaugeError(
-                    f"{path}: the saved session was recorded with another camera or camera setting "
-                    f"({data.get('sensor', {}).get('name')!r}, intrinsics differ); reconnect that camera, or "
-                    "remove that directory to start over"
-                )
-            self.data = data
-            return True
-        self.root.mkdir(parents=True, exist_ok=True)
-        self.data = {
-            "format": STATE_FORMAT,
-            "version": STATE_VERSION,
-            "plan_sha256": self.plan.fingerprint(),
-            "plan": self.plan.to_dict(),
-            "sensor": sensor.to_dict(),
-            "device": device,
-            "started_utc": _utc(now),
-            "runs": [],
-            "steps": {},
-        }
-        self.save()
-        return False
-
-    def save(self) -> None:
-        _write_atomic(self.root / _STATE_FILE, (json.dumps(self.data, indent=2, allow_nan=False) + "\n").encode())
-
-    def done(self, step_id: str) -> bool:
-        return step_id in self.data["steps"]
-
-    def put(self, step_id: str, step: _Step, record: dict[str, Any]) -> None:
-        buf = io.BytesIO()
-        np.savez(buf, depth_mm=step.depth_mm, times_s=step.times_s, ir=step.ir,
-                 stage_reading_mm=np.float64(step.stage_reading_mm))
-        payload = buf.getvalue()
-        name = f"{step_id}.npz"
-        _write_atomic(self.root / name, payload)
-        self.data["steps"][step_id] = {**record, "file": name, "checksum": _crc(payload)}
-        self.save()
-
-    def get(self, step_id: str) -> _Step:
-        rec = self.data["steps"][step_id]
-        path = self.root / rec["file"]
-        try:
-            payload = path.read_bytes()
-        except OSError as exc:
-            raise GlassgaugeError(f"{path}: a saved step is missing ({exc}); remove the state directory") from exc
-        if _crc(payload) != rec["checksum"]:
-            raise GlassgaugeError(f"{path}: the saved step changed after it was written; remove it and its entry")
-        with np.load(io.BytesIO(payload)) as z:
-            return _Step(z["depth_mm"], z["times_s"], z["ir"], float(z["stage_reading_mm"]))
-
-
-def _step_id(cond: str, pos: PositionPlan) -> str:
-    return f"{cond}-{pos.name}"
 
 
 def run_session(
@@ -448,11 +151,11 @@ def run_session(
                 )
             sensor = replace(sensor, intrinsics=intrinsics)
         device = cam.device_metadata()
-        state = _State(state_dir, plan)
+        state = SessionState(state_dir, plan)
         resumed = state.load_or_create(sensor, device, clock())
-        pending = [(c, p) for c, p in plan.steps if not state.done(_step_id(c, p))]
-        run: dict[str, Any] = {"started_utc": _utc(clock()), "resumed": resumed,
-                               "steps_pending": [_step_id(c, p) for c, p in pending], "preflight": []}
+        pending = [(c, p) for c, p in plan.steps if not state.done(step_id(c, p))]
+        run: dict[str, Any] = {"started_utc": utc(clock()), "resumed": resumed,
+                               "steps_pending": [step_id(c, p) for c, p in pending], "preflight": []}
         state.data["runs"].append(run)
         state.save()
         if resumed:
@@ -461,11 +164,11 @@ def run_session(
         for k, (cond, pos) in enumerate(pending):
             session.prepare(cond, pos)
             if k == 0:
-                run["preflight"] = [r.to_dict() for r in session.preflight(_step_id(cond, pos))]
+                run["preflight"] = [r.to_dict() for r in session.preflight(step_id(cond, pos))]
                 state.save()
             session.record(cond, pos)
             if on_step is not None:
-                on_step(_step_id(cond, pos))
+                on_step(step_id(cond, pos))
         capture = session.assemble(created_by)
     finally:
         cam.close()
@@ -481,7 +184,7 @@ class _Session:
         plan: SessionPlan,
         rig: Rig,
         sensor: SensorInfo,
-        state: _State,
+        state: SessionState,
         clock: Callable[[], float],
         sleep: Callable[[float], None],
     ) -> None:
@@ -547,7 +250,7 @@ class _Session:
 
     def record(self, cond: str, pos: PositionPlan) -> None:
         p = self.plan
-        step_id = _step_id(cond, pos)
+        sid = step_id(cond, pos)
         started = self.clock()
         self.rig.display.show(p.depth_pattern)
         frames = [self.rig.camera.grab_depth() for _ in range(p.n_frames)]
@@ -556,20 +259,20 @@ class _Session:
         ir = np.stack([self._ir(name) for name in p.board.pattern_names()])
         if depth.shape[1:] != self.sensor.shape or ir.shape[1:] != self.sensor.shape:
             raise GlassgaugeError(
-                f"step {step_id}: the camera gave {depth.shape[1:]} depth and {ir.shape[1:]} IR images, its "
+                f"step {sid}: the camera gave {depth.shape[1:]} depth and {ir.shape[1:]} IR images, its "
                 f"intrinsics say {self.sensor.shape}"
             )
         assert self.reading_mm is not None  # prepare() ran
-        step = _Step(depth, times, ir, self.reading_mm)
+        step = Step(depth, times, ir, self.reading_mm)
         results = self._gates(cond, pos, step)
         for r in results:
             self.rig.operator.notify(f"  [{r.status}] {r.gate}: {r.message}")
-        self._judge(step_id, results)
-        record = {"recorded_utc": _utc(started), "stage_reading_mm": self.reading_mm,
+        self._judge(sid, results)
+        record = {"recorded_utc": utc(started), "stage_reading_mm": self.reading_mm,
                   "device_status": self.rig.camera.status(), "gates": [r.to_dict() for r in results]}
-        self.state.put(step_id, step, record)
+        self.state.put(sid, step, record)
 
-    def _gates(self, cond: str, pos: PositionPlan, step: _Step) -> list[G.GateResult]:
+    def _gates(self, cond: str, pos: PositionPlan, step: Step) -> list[G.GateResult]:
         p, g = self.plan, self.plan.gates
         names = p.board.pattern_names()
         white, black = step.ir[names.index("white")], step.ir[names.index("black")]
@@ -589,13 +292,13 @@ class _Session:
             results.append(G.board_flat(plane, g, reference=True))
             first = p.positions[0]
             if pos != first:
-                base = self.state.get(_step_id("reference", first))
+                base = self.state.get(step_id("reference", first))
                 bw, bb = base.ir[names.index("white")], base.ir[names.index("black")]
                 base_plane = G.board_plane(base.depth_mm, G.board_mask(bw, bb, g), intr, conv, g)
                 declared = p.stage_direction * (step.stage_reading_mm - base.stage_reading_mm)
                 results.append(G.board_moved(base_plane, plane, declared, g))
         else:
-            base = self.state.get(_step_id("reference", pos))
+            base = self.state.get(step_id("reference", pos))
             bw, bb = base.ir[names.index("white")], base.ir[names.index("black")]
             results.append(G.object_present(base.depth_mm, step.depth_mm, bw, white, G.board_mask(bw, bb, g), g))
         return results
@@ -608,7 +311,7 @@ class _Session:
             conds = {}
             readings = []
             for cond in ("reference", "object"):
-                sid = _step_id(cond, pos)
+                sid = step_id(cond, pos)
                 step = self.state.get(sid)
                 conds[cond] = Condition(step.depth_mm, step.ir)
                 readings.append(step.stage_reading_mm)

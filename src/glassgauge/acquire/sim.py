@@ -170,10 +170,10 @@ class SimCamera(Camera):
         self._check_open()
         return self.world.ir()
 
-    def device_metadata(self) -> dict[str, Any]:
+    def device_metadata(self) -> dict[str, object]:
         return {"serial": f"sim-{self.world.scene.name}-seed{self.world.seed}", "firmware": "glassgauge.simulate"}
 
-    def capture_metadata(self) -> dict[str, Any]:
+    def capture_metadata(self) -> dict[str, object]:
         """The simulator's metadata of the scene (mount, noise, scene), for the capture's ``metadata``."""
         return dict(self.world.capture().metadata)
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import re
 from abc import ABC, abstractmethod
-from typing import Any, Protocol
+from typing import Protocol
 
 from glassgauge.acquire.device import import_sdk
 from glassgauge.acquire.operator import Action, Operator
@@ -55,7 +55,7 @@ class TypedStage(Stage):
 class SerialPort(Protocol):
     """What :class:`GcodeStage` needs of a serial port (pyserial's ``Serial`` has it)."""
 
-    def write(self, data: bytes) -> Any: ...
+    def write(self, data: bytes) -> int | None: ...
 
     def readline(self) -> bytes: ...
 

@@ -5,14 +5,38 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Any
 
+from glassgauge.acquire import (
+    Camera,
+    ConsoleOperator,
+    Display,
+    GcodeStage,
+    MonitorDisplay,
+    Operator,
+    PositionPlan,
+    PrintedSheets,
+    Rig,
+    ScriptedOperator,
+    SessionPlan,
+    Stage,
+    TypedStage,
+    WarmupPlan,
+    run_session,
+)
+from glassgauge.acquire.calibrate import read_intrinsics
+from glassgauge.acquire.gates import GateParams
+from glassgauge.acquire.k4a import K4ACamera
+from glassgauge.acquire.kinect2 import Kinect2Camera
+from glassgauge.acquire.sim import SimCamera, SimDisplay, SimOperator, SimStage, SimWorld
+from glassgauge.capture import Material
 from glassgauge.errors import GlassgaugeError
+from glassgauge.patterns import BoardPatternSpec
+from glassgauge.simulate import Scene, load_scene
 
 DEVICES = ("sim", "k4a", "kinect2")
 
 
-def register(subparsers: Any) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``acquire`` subcommand."""
     parser = subparsers.add_parser(
         "acquire",
@@ -85,9 +109,7 @@ def register(subparsers: Any) -> None:
     parser.set_defaults(func=run)
 
 
-def _positions(text: str) -> tuple[Any, ...]:
-    from glassgauge.acquire import PositionPlan
-
+def _positions(text: str) -> tuple[PositionPlan, ...]:
     out = []
     for item in text.split(","):
         name, sep, value = item.strip().partition(":")
@@ -100,8 +122,8 @@ def _positions(text: str) -> tuple[Any, ...]:
     return tuple(out)
 
 
-def _metadata(args: argparse.Namespace) -> dict[str, Any]:
-    meta: dict[str, Any] = {}
+def _metadata(args: argparse.Namespace) -> dict[str, object]:
+    meta: dict[str, object] = {}
     for key, value in (("operator", args.operator), ("object", args.object_desc), ("notes", args.notes),
                        ("nominal_thickness_mm", args.nominal_mm)):
         if value is not None:
@@ -111,12 +133,7 @@ def _metadata(args: argparse.Namespace) -> dict[str, Any]:
     return meta
 
 
-def _plan(args: argparse.Namespace, scene: Any) -> Any:
-    from glassgauge.acquire import PositionPlan, SessionPlan, WarmupPlan
-    from glassgauge.acquire.gates import GateParams
-    from glassgauge.capture import Material
-    from glassgauge.patterns import BoardPatternSpec
-
+def _plan(args: argparse.Namespace, scene: Scene | None) -> SessionPlan:
     if args.session is not None:
         return SessionPlan.from_file(args.session)
     for name in ("frames", "ir_frames", "warmup_frames"):
@@ -124,7 +141,10 @@ def _plan(args: argparse.Namespace, scene: Any) -> Any:
         if v is not None and v < (0 if name == "warmup_frames" else 1):
             raise GlassgaugeError(f"--{name.replace('_', '-')}: expected a positive integer, got {v}")
     if scene is not None:
-        positions = tuple(PositionPlan(p.name, float(p.stage_mm)) for p in scene.positions)
+        missing = [p.name for p in scene.positions if p.stage_mm is None]
+        if missing:
+            raise GlassgaugeError(f"--scene: board positions {missing} have no stage_mm; the sim device needs one each")
+        positions = tuple(PositionPlan(p.name, float(p.stage_mm or 0.0)) for p in scene.positions)
         board = scene.board
         material = Material(scene.material.n, scene.material.n_group)
         frames = scene.n_frames
@@ -156,9 +176,7 @@ def _plan(args: argparse.Namespace, scene: Any) -> Any:
     )
 
 
-def _operator(args: argparse.Namespace) -> Any:
-    from glassgauge.acquire import ConsoleOperator, ScriptedOperator
-
+def _operator(args: argparse.Namespace) -> Operator:
     if args.yes:
         op = ScriptedOperator()
         if not args.quiet:
@@ -167,34 +185,26 @@ def _operator(args: argparse.Namespace) -> Any:
     return ConsoleOperator()
 
 
-def _rig(args: argparse.Namespace, plan: Any, scene: Any) -> Any:
-    from glassgauge.acquire import GcodeStage, MonitorDisplay, PrintedSheets, Rig, TypedStage
-
+def _rig(args: argparse.Namespace, plan: SessionPlan, scene: Scene | None) -> Rig:
     if scene is not None:
-        from glassgauge.acquire.sim import SimCamera, SimDisplay, SimOperator, SimStage, SimWorld
-
         world = SimWorld(scene, seed=args.seed)
         op = SimOperator(world)
         if not args.quiet:
             op.notify = lambda message: print(message)  # type: ignore[method-assign]
         return Rig(SimCamera(world), SimDisplay(world), SimStage(world), op)
     operator = _operator(args)
-    camera: Any
+    camera: Camera
     if args.device == "k4a":
-        from glassgauge.acquire.k4a import K4ACamera
-
         camera = K4ACamera(depth_mode=args.depth_mode, ir_mode=args.ir_mode, device_id=args.device_id,
                            name=args.sensor_name or "azure_kinect")
     else:
-        from glassgauge.acquire.kinect2 import Kinect2Camera
-
         camera = Kinect2Camera(serial=args.serial, pipeline=args.pipeline)
         if args.sensor_name:
             camera.name = args.sensor_name
     if args.stage == "gcode":
         if not args.port:
             raise GlassgaugeError("--stage gcode needs --port (e.g. /dev/ttyUSB0)")
-        stage: Any = GcodeStage(args.port, axis=args.axis, feed_mm_min=args.feed)
+        stage: Stage = GcodeStage(args.port, axis=args.axis, feed_mm_min=args.feed)
     else:
         if args.yes:
             raise GlassgaugeError("--yes needs a stage that moves by itself: --stage gcode --port ...")
@@ -202,7 +212,7 @@ def _rig(args: argparse.Namespace, plan: Any, scene: Any) -> Any:
     if args.display == "sheets":
         if args.yes:
             raise GlassgaugeError("--yes cannot change printed sheets: use --display monitor")
-        display: Any = PrintedSheets(plan.board, operator)
+        display: Display = PrintedSheets(plan.board, operator)
     else:
         pitch = None
         if args.pixel_pitch_mm:
@@ -218,13 +228,8 @@ def _rig(args: argparse.Namespace, plan: Any, scene: Any) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``glassgauge acquire``."""
-    from glassgauge.acquire import run_session
-    from glassgauge.acquire.calibrate import read_intrinsics
-
     scene = None
     if args.device == "sim":
-        from glassgauge.simulate import load_scene
-
         if args.downsample is not None and args.downsample < 1:
             raise GlassgaugeError(f"--downsample: expected a positive integer, got {args.downsample}")
         scene = load_scene(args.scene).with_options(downsample=args.downsample, n_frames=args.frames)

@@ -4,14 +4,19 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
 
+import cv2
+import numpy as np
+import tifffile
+from numpy.typing import NDArray
+
+from glassgauge.acquire.calibrate import TargetSpec, calibrate_intrinsics, write_intrinsics
 from glassgauge.errors import GlassgaugeError
 
 _IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp", ".pgm")
 
 
-def register(subparsers: Any) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``calibrate-camera`` subcommand."""
     parser = subparsers.add_parser(
         "calibrate-camera",
@@ -50,10 +55,7 @@ def _files(paths: list[Path]) -> list[Path]:
     return out
 
 
-def _read(path: Path) -> Any:
-    import cv2
-    import tifffile
-
+def _read(path: Path) -> NDArray[np.generic]:
     if path.suffix.lower() in (".tif", ".tiff"):
         try:
             img = tifffile.imread(path)
@@ -69,8 +71,6 @@ def _read(path: Path) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``glassgauge calibrate-camera``."""
-    from glassgauge.acquire.calibrate import TargetSpec, calibrate_intrinsics, write_intrinsics
-
     if args.out.exists() and not args.overwrite:
         raise GlassgaugeError(f"--out: {args.out} exists; choose a new file or pass --overwrite")
     target = TargetSpec(kind=args.target, cols=args.cols, rows=args.rows, square_mm=args.square_mm,

@@ -20,7 +20,7 @@ from glassgauge.outdir import fsync_path, os_error_message
 from glassgauge.patching import CNN_METHODS, DEFAULT_METHOD, METHODS, DipParams, detect_holes, patch_depth
 
 
-def register(subparsers: Any) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``patch`` subcommand to ``subparsers``."""
     p = subparsers.add_parser(
         "patch",

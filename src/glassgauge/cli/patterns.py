@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
 from glassgauge.patterns.files import write_pattern_files
 from glassgauge.patterns.spec import BoardPatternSpec
@@ -11,7 +10,7 @@ from glassgauge.patterns.spec import BoardPatternSpec
 _DEFAULT = BoardPatternSpec()
 
 
-def register(subparsers: Any) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``patterns`` subcommand to ``subparsers``."""
     p = subparsers.add_parser(
         "patterns",

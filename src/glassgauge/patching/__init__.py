@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from glassgauge.errors import GlassgaugeError
-from glassgauge.patching.classical import as_field
+from glassgauge.patching.field import as_field
 from glassgauge.patching.holes import depth_sentinels, detect_holes, detect_specular
 from glassgauge.patching.params import DipParams
 from glassgauge.patching.registry import CLASSICAL_METHODS, Filler

@@ -38,6 +38,7 @@ from scipy import ndimage
 from skimage.restoration import inpaint_biharmonic
 
 from glassgauge.errors import GlassgaugeError
+from glassgauge.patching.field import as_field, check_holes
 
 __all__ = [
     "as_field",
@@ -58,57 +59,6 @@ F64 = NDArray[np.float64]
 #: A scalar field of float32 or float64; every filler returns the dtype it was given.
 Field = NDArray[np.floating]
 BoolArr = NDArray[np.bool_]
-
-
-def as_field(values: ArrayLike, name: str = "values") -> NDArray[np.floating]:
-    """Check a scalar field and return it as a float array of its own float dtype.
-
-    Parameters
-    ----------
-    values : array_like, shape (H, W)
-        Real numbers; float32 and float64 keep their dtype, other reals become float64.
-    name : str
-        Parameter name used in error messages.
-
-    Returns
-    -------
-    ndarray of float32 or float64, shape (H, W)
-    """
-    arr = np.asarray(values)
-    if arr.ndim != 2 or min(arr.shape) < 1:
-        raise GlassgaugeError(f"{name}: expected a non-empty 2-D map (H, W), got shape {arr.shape}")
-    if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
-        raise GlassgaugeError(f"{name}: expected real numbers, got dtype {arr.dtype}")
-    if arr.dtype in (np.float32, np.float64):
-        return arr
-    return arr.astype(np.float64)
-
-
-def check_holes(values: NDArray[np.floating], holes: ArrayLike) -> BoolArr:
-    """The hole mask, checked against the field it belongs to.
-
-    Parameters
-    ----------
-    values : ndarray, shape (H, W)
-        The field; every value outside ``holes`` must be finite.
-    holes : array_like of bool, shape (H, W)
-        Hole mask (``True`` = hole).
-
-    Returns
-    -------
-    ndarray of bool, shape (H, W)
-        The mask; a wrong shape or dtype, a non-finite value outside it or no
-        pixel left to fill from raise ``GlassgaugeError``.
-    """
-    mask = np.asarray(holes)
-    if mask.shape != values.shape or mask.dtype != np.bool_:
-        raise GlassgaugeError(f"holes: expected a bool mask of shape {values.shape}, got {mask.dtype} {mask.shape}")
-    bad = ~mask & ~np.isfinite(values)
-    if bad.any():
-        raise GlassgaugeError(f"values: {int(bad.sum())} non-finite values outside the hole mask; add them to holes")
-    if mask.all():
-        raise GlassgaugeError("values: every pixel is a hole (0, NaN, inf or masked); nothing to fill from")
-    return mask
 
 
 def normalize_guide(guide: ArrayLike, shape: tuple[int, int], holes: ArrayLike | None = None) -> F32:
@@ -459,12 +409,19 @@ def fill_joint_bilateral(values: ArrayLike,
     return _finish(field, hole, fill)
 
 
+#: Amplitude the centred field is scaled to before ``cv2.inpaint`` (float32 keeps 7 digits of it).
+_CV_AMPLITUDE = 1000.0
+
+
 def _inpaint_cv(field: Field, hole: BoolArr, radius_px: float, flag: int) -> Field:
     # cv2.inpaint reads the masked values in its border gradients: centre them on the valid mean.
     offset = float(field[~hole].mean())
-    src = np.where(hole, 0.0, field - offset).astype(np.float32)
-    fill = cv2.inpaint(src, hole.astype(np.uint8), float(radius_px), flag)
-    return _finish(field, hole, np.asarray(fill, dtype=np.float64) + offset)
+    centred = np.where(hole, 0.0, field.astype(np.float64) - offset)
+    # Telea is not scale-invariant below an amplitude of about 100 (a plane of +-1 fills 140 % off): fix it at 1000.
+    peak = float(np.abs(centred).max())
+    scale = _CV_AMPLITUDE / peak if peak > 0 else 1.0
+    fill = cv2.inpaint((centred * scale).astype(np.float32), hole.astype(np.uint8), float(radius_px), flag)
+    return _finish(field, hole, np.asarray(fill, dtype=np.float64) / scale + offset)
 
 
 def fill_telea(values: ArrayLike, holes: ArrayLike, guide: ArrayLike | None = None, *, radius_px: float = 5.0) -> Field:

@@ -59,7 +59,8 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from glassgauge.errors import GlassgaugeError
-from glassgauge.patching.classical import as_field, check_holes, normalize_guide
+from glassgauge.patching.classical import normalize_guide
+from glassgauge.patching.field import as_field, check_holes
 from glassgauge.patching.params import DipParams
 from glassgauge.patching.precision import bf16_is_native, resolve_device
 from glassgauge.patching.regions import coarsen, crop_boxes, min_fit_side, padded_side
