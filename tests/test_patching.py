@@ -5,8 +5,8 @@ import pytest
 
 from glassgauge.errors import GlassgaugeError
 from glassgauge.patching import METHODS, DipParams, detect_holes, fill, patch_depth
-from glassgauge.patching.holes import depth_sentinels
 from glassgauge.patching.classical import normalize_guide
+from glassgauge.patching.holes import depth_sentinels
 
 CLASSICAL = [m for m in METHODS if not m.startswith("cnn")]
 # Fillers whose estimate is a convex combination of known depths (no overshoot).

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import time
 import uuid
 from dataclasses import replace
 from pathlib import Path
@@ -15,9 +16,21 @@ import numpy as np
 import tifffile
 from numpy.typing import NDArray
 
+from glassgauge import patching
 from glassgauge.errors import GlassgaugeError
 from glassgauge.outdir import fsync_path, os_error_message
 from glassgauge.patching import CNN_METHODS, DEFAULT_METHOD, METHODS, DipParams, detect_holes, patch_depth
+
+# The command's clock starts when the CLI loads its subcommands, before torch is imported.
+_STARTED_AT = time.perf_counter()
+
+#: Wall-time budget of ``glassgauge patch`` with a CNN method, s: start-up, the fit and the output together.
+CNN_TIME_BUDGET_S = 60.0
+#: Default ``--fit-scale`` of the CNN methods: on 2 CPU cores a full-resolution step of the paper's network
+#: takes about 0.7 s (fp32), so the fit would stop long before converging within the budget.
+CNN_FIT_SCALE = 4
+#: Time kept for writing the output after the fit, s.
+_WRITE_MARGIN_S = 2.0
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -73,7 +86,17 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.add_argument("--seed", type=int, default=0, help="CNN: random seed (default %(default)s)")
     p.add_argument("--device", default="auto", help="CNN: auto, cpu or cuda (default %(default)s)")
     p.add_argument(
-        "--fit-scale", type=int, default=1, help="CNN: fit on a grid this many times coarser (default %(default)s)"
+        "--fit-scale",
+        type=int,
+        default=None,
+        help=f"CNN: fit on a grid this many times coarser (default {CNN_FIT_SCALE}; 1 = full resolution)",
+    )
+    p.add_argument(
+        "--time-budget-s",
+        type=float,
+        default=CNN_TIME_BUDGET_S,
+        help="CNN: wall time of the whole command, s; the fit stops at its best so far when it is spent "
+        "(default %(default)s)",
     )
     p.add_argument(
         "--fp32",
@@ -255,20 +278,9 @@ def run(args: argparse.Namespace) -> int:
     )
     params: DipParams | None = None
     if args.method in CNN_METHODS:
-        params = DipParams(
-            seed=args.seed,
-            device=args.device,
-            progress=args.progress,
-            fit_scale=args.fit_scale,
-            # None: bf16 only where it is native (patching.dip.bf16_is_native); emulated bf16 is 10 x slower.
-            autocast_bf16=False if args.fp32 else None,
-        )
-        if args.steps is not None:
-            params = replace(params, steps=args.steps)
-    elif args.steps is not None:
-        raise GlassgaugeError(f"--steps: only the CNN methods take steps, not {args.method!r}")
-    elif args.fit_scale != 1 or args.fp32:
-        raise GlassgaugeError(f"--fit-scale/--fp32: only the CNN methods take them, not {args.method!r}")
+        params = _cnn_params(args)
+    else:
+        _no_cnn_options(args)
     filled = patch_depth(depth, holes, method=args.method, guide=guide, params=params)
     _write_atomic(out, np.ascontiguousarray(filled, dtype=np.float32))
     print(
@@ -276,3 +288,32 @@ def run(args: argparse.Namespace) -> int:
         f"with {args.method}; wrote {out}"
     )
     return 0
+
+
+def _no_cnn_options(args: argparse.Namespace) -> None:
+    """Refuse the CNN options for a classical method."""
+    if args.steps is not None:
+        raise GlassgaugeError(f"--steps: only the CNN methods take steps, not {args.method!r}")
+    if args.fit_scale is not None or args.fp32:
+        raise GlassgaugeError(f"--fit-scale/--fp32: only the CNN methods take them, not {args.method!r}")
+
+
+def _cnn_params(args: argparse.Namespace) -> DipParams:
+    """The CNN's settings from the options; its time budget is what is left of ``--time-budget-s``."""
+    budget = args.time_budget_s
+    if not (np.isfinite(budget) and budget > 0):
+        raise GlassgaugeError(f"--time-budget-s: expected a positive number of seconds, got {budget!r}")
+    # Loads torch (seconds) before the clock is read, so that the fit gets what really is left.
+    patching.patch_dip  # noqa: B018
+    left = budget - (time.perf_counter() - _STARTED_AT) - _WRITE_MARGIN_S
+    params = DipParams(
+        seed=args.seed,
+        device=args.device,
+        progress=args.progress,
+        fit_scale=CNN_FIT_SCALE if args.fit_scale is None else args.fit_scale,
+        # None: bf16 only where it is native (patching.dip.bf16_is_native); emulated bf16 is 10 x slower.
+        autocast_bf16=False if args.fp32 else None,
+        time_budget_s=max(left, 1.0),
+    )
+    return params if args.steps is None else replace(params, steps=args.steps)
+
