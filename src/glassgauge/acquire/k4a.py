@@ -28,6 +28,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike
 
 from glassgauge.acquire.device import F32, Camera, DepthFrame, check_frame, import_sdk
 from glassgauge.camera import Intrinsics
@@ -46,7 +47,7 @@ DEPTH_MODES: dict[str, tuple[int, int, tuple[float, float], int]] = {
 
 
 def fit_brown5(
-    matrix: Any, dist: Any, size: tuple[int, int], step_px: int = 8
+    matrix: ArrayLike, dist: ArrayLike, size: tuple[int, int], step_px: int = 8
 ) -> tuple[tuple[float, float, float, float, float], float]:
     """Five Brown-Conrady coefficients closest to an OpenCV distortion model.
 
@@ -129,7 +130,7 @@ class K4ACamera(Camera):
         device_id: int = 0,
         name: str = "azure_kinect",
         timeout_ms: int = 2000,
-        sdk: ModuleType | Any | None = None,
+        sdk: ModuleType | object | None = None,
     ) -> None:
         if depth_mode not in DEPTH_MODES:
             raise GlassgaugeError(f"depth_mode: expected one of {sorted(DEPTH_MODES)}, got {depth_mode!r}")

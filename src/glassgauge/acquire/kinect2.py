@@ -62,7 +62,7 @@ class Kinect2Camera(Camera):
         serial: str | None = None,
         pipeline: str = "cpu",
         timeout_ms: int = 3000,
-        sdk: ModuleType | Any | None = None,
+        sdk: ModuleType | object | None = None,
     ) -> None:
         if pipeline not in PIPELINES:
             raise GlassgaugeError(f"pipeline: expected one of {sorted(PIPELINES)}, got {pipeline!r}")

@@ -73,7 +73,7 @@ class SessionState:
         self.plan = plan
         self.data: dict[str, Any] = {}
 
-    def load_or_create(self, sensor: SensorInfo, device: dict[str, Any], now: float) -> bool:
+    def load_or_create(self, sensor: SensorInfo, device: dict[str, object], now: float) -> bool:
         """Load an existing state (True) or create a new one (False)."""
         path = self.root / _STATE_FILE
         if path.is_file():
@@ -113,12 +113,15 @@ class SessionState:
         return False
 
     def save(self) -> None:
+        """Write ``state.json`` atomically."""
         _write_atomic(self.root / _STATE_FILE, (json.dumps(self.data, indent=2, allow_nan=False) + "\n").encode())
 
     def done(self, step_id: str) -> bool:
+        """Whether the step was saved."""
         return step_id in self.data["steps"]
 
-    def put(self, step_id: str, step: Step, record: dict[str, Any]) -> None:
+    def put(self, step_id: str, step: Step, record: dict[str, object]) -> None:
+        """Save a step's images (checksummed ``.npz``), then its record in ``state.json``."""
         buf = io.BytesIO()
         np.savez(buf, depth_mm=step.depth_mm, times_s=step.times_s, ir=step.ir,
                  stage_reading_mm=np.float64(step.stage_reading_mm))
@@ -129,6 +132,7 @@ class SessionState:
         self.save()
 
     def get(self, step_id: str) -> Step:
+        """A saved step, refused when its file is missing or its checksum changed."""
         rec = self.data["steps"][step_id]
         path = self.root / rec["file"]
         try:
