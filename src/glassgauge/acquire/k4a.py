@@ -28,6 +28,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike
 
 from glassgauge.acquire.device import F32, Camera, DepthFrame, check_frame, import_sdk
 from glassgauge.camera import Intrinsics
@@ -46,7 +47,7 @@ DEPTH_MODES: dict[str, tuple[int, int, tuple[float, float], int]] = {
 
 
 def fit_brown5(
-    matrix: Any, dist: Any, size: tuple[int, int], step_px: int = 8
+    matrix: ArrayLike, dist: ArrayLike, size: tuple[int, int], step_px: int = 8
 ) -> tuple[tuple[float, float, float, float, float], float]:
     """Five Brown-Conrady coefficients closest to an OpenCV distortion model.
 
@@ -129,7 +130,7 @@ class K4ACamera(Camera):
         device_id: int = 0,
         name: str = "azure_kinect",
         timeout_ms: int = 2000,
-        sdk: ModuleType | Any | None = None,
+        sdk: ModuleType | object | None = None,
     ) -> None:
         if depth_mode not in DEPTH_MODES:
             raise GlassgaugeError(f"depth_mode: expected one of {sorted(DEPTH_MODES)}, got {depth_mode!r}")
@@ -217,7 +218,7 @@ class K4ACamera(Camera):
         cap = self._capture("PASSIVE_IR" if self.ir_mode == "passive" else self.depth_mode)
         return check_frame(cap.ir, self.sensor_info().shape, "K4A IR")
 
-    def device_metadata(self) -> dict[str, Any]:
+    def device_metadata(self) -> dict[str, object]:
         meta: dict[str, Any] = {"sdk": "pyk4a", "depth_mode": self.depth_mode, "ir_mode": self.ir_mode,
                                 "device_id": self.device_id, "intrinsics": "factory calibration (depth camera)",
                                 "intrinsics_fit_rms_px": self._fit_rms_px}
@@ -230,7 +231,7 @@ class K4ACamera(Camera):
         meta.update(self.status())
         return meta
 
-    def status(self) -> dict[str, Any]:
+    def status(self) -> dict[str, object]:
         """The sensor's temperature from the IMU sample, degrees C (None where the device has none)."""
         if self._dev is None:
             return {}

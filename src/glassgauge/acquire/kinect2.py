@@ -62,7 +62,7 @@ class Kinect2Camera(Camera):
         serial: str | None = None,
         pipeline: str = "cpu",
         timeout_ms: int = 3000,
-        sdk: ModuleType | Any | None = None,
+        sdk: ModuleType | object | None = None,
     ) -> None:
         if pipeline not in PIPELINES:
             raise GlassgaugeError(f"pipeline: expected one of {sorted(PIPELINES)}, got {pipeline!r}")
@@ -139,7 +139,7 @@ class Kinect2Camera(Camera):
         _, ir, _ = self._frames()
         return ir
 
-    def device_metadata(self) -> dict[str, Any]:
+    def device_metadata(self) -> dict[str, object]:
         return {"sdk": "pylibfreenect2", "pipeline": self.pipeline, "serial": self.serial,
                 "firmware": self._firmware, "temperature_c": None,
                 "intrinsics": "factory IR camera parameters (getIrCameraParams)",
