@@ -32,7 +32,7 @@ tile-wise systematic error (drift, a wrong offset) shows as a larger one.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -94,6 +94,9 @@ class TileMap:
     displacement_mm: F64
     truth_mm: F64 | None = None
     name: str = ""
+    rotation: F64 = field(default_factory=lambda: np.eye(3))
+    pivot_mm: F64 = field(default_factory=lambda: np.zeros(3))
+    correction_mm: F64 = field(default_factory=lambda: np.zeros(3))
 
     def __post_init__(self) -> None:
         hw = (self.intrinsics.height, self.intrinsics.width)
@@ -107,15 +110,39 @@ class TileMap:
                 raise GlassgaugeError(f"TileMap {self.name!r}.{label}: expected shape {shape}, got {np.shape(arr)}")
         if self.truth_mm is not None and np.shape(self.truth_mm) != hw:
             raise GlassgaugeError(f"TileMap {self.name!r}.truth_mm: expected shape {hw}, got {np.shape(self.truth_mm)}")
-        if np.shape(self.displacement_mm) != (3,) or not np.all(np.isfinite(self.displacement_mm)):
-            raise GlassgaugeError(f"TileMap {self.name!r}.displacement_mm: expected 3 finite numbers")
+        for label, vec in (("displacement_mm", self.displacement_mm), ("pivot_mm", self.pivot_mm),
+                           ("correction_mm", self.correction_mm)):
+            if np.shape(vec) != (3,) or not np.all(np.isfinite(vec)):
+                raise GlassgaugeError(f"TileMap {self.name!r}.{label}: expected 3 finite numbers")
+        rot = np.asarray(self.rotation, dtype=np.float64)
+        if rot.shape != (3, 3) or not np.allclose(rot @ rot.T, np.eye(3), atol=1e-9):
+            raise GlassgaugeError(f"TileMap {self.name!r}.rotation: expected a 3 x 3 rotation matrix")
         usable = self.valid & np.isfinite(self.thickness_mm) & (self.uncertainty_mm > 0)
         usable &= np.all(np.isfinite(self.front_mm), axis=-1)
         object.__setattr__(self, "valid", usable)
 
+    def to_stage(self, p_mm: F64) -> F64:
+        """Camera-frame points of this tile moved to the stage origin, ``x = c + R (p - d - o) + o``.
+
+        ``d`` is the stage displacement, ``R`` and ``c`` the refinement's
+        rotation about the pivot ``o`` and translation (identity and zero
+        when the stage readings are used as given).
+        """
+        return self.pivot_mm + (p_mm - self.displacement_mm - self.pivot_mm) @ self.rotation.T + self.correction_mm
+
+    def to_camera(self, x_mm: F64) -> F64:
+        """Inverse of :meth:`to_stage`: ``p = R^T (x - c - o) + o + d``."""
+        return self.pivot_mm + (x_mm - self.correction_mm - self.pivot_mm) @ self.rotation + self.displacement_mm
+
     def panel_points(self) -> F64:
         """Front points of the measured pixels moved back to the stage origin, shape (N, 3)."""
-        return self.front_mm[self.valid] - self.displacement_mm
+        return self.to_stage(self.front_mm[self.valid])
+
+    @property
+    def footprint_mm(self) -> float:
+        """Median pixel footprint on the panel, ``z / f_x`` over the measured pixels, mm."""
+        z = self.front_mm[..., 2][self.valid]
+        return float(np.median(z)) / self.intrinsics.fx if z.size else float("nan")
 
 
 @dataclass(frozen=True)
@@ -188,11 +215,11 @@ class PanelGrid:
         return np.meshgrid(a, b)
 
 
-def panel_grid(frame: PanelFrame, tiles: Sequence[TileMap], spacing_mm: float) -> PanelGrid:
-    """The smallest grid at ``spacing_mm`` that covers every tile's measured pixels."""
+def panel_grid(frame: PanelFrame, tiles: Sequence[TileMap], spacing_mm: float, margin_mm: float = 0.0) -> PanelGrid:
+    """The smallest grid at ``spacing_mm`` that covers every tile's measured pixels and ``margin_mm`` around them."""
     ab = np.concatenate([frame.to_panel(t.panel_points()) for t in tiles])
-    lo = np.floor(ab.min(axis=0) / spacing_mm) * spacing_mm
-    hi = np.ceil(ab.max(axis=0) / spacing_mm) * spacing_mm
+    lo = np.floor((ab.min(axis=0) - margin_mm) / spacing_mm) * spacing_mm
+    hi = np.ceil((ab.max(axis=0) + margin_mm) / spacing_mm) * spacing_mm
     cols, rows = (np.round((hi - lo) / spacing_mm).astype(int) + 1).tolist()
     if rows * cols > 50_000_000:
         raise GlassgaugeError(f"panel grid: {rows} x {cols} samples at {spacing_mm} mm; choose a larger grid_mm")
@@ -201,13 +228,21 @@ def panel_grid(frame: PanelFrame, tiles: Sequence[TileMap], spacing_mm: float) -
 
 @dataclass(frozen=True, eq=False)
 class TileSample:
-    """One tile sampled on the panel grid; NaN and ``valid`` False where it has no measurement."""
+    """One tile sampled on the panel grid; NaN and ``valid`` False where it has no measurement.
+
+    ``height_mm`` is the tile's front surface above the panel plane and
+    ``support`` the bilinear weight of its measured pixels (1 inside, falling
+    to 0 across the edge of what it measured: the outline the refinement of
+    the offsets aligns).
+    """
 
     thickness_mm: F64
     uncertainty_mm: F64
     valid: Mask
     truth_mm: F64 | None
     name: str
+    height_mm: F64
+    support: F64
 
 
 def _bilinear(image: F64, support: F64, uv: F64) -> tuple[F64, F64]:
@@ -230,10 +265,10 @@ def sample_tile(tile: TileMap, frame: PanelFrame, grid: PanelGrid) -> TileSample
     """
     a, b = grid.coordinates()
     support = tile.valid.astype(np.float64)
-    height_img = np.where(tile.valid, frame.height(tile.front_mm - tile.displacement_mm), 0.0)
+    height_img = np.where(tile.valid, frame.height(tile.to_stage(tile.front_mm)), 0.0)
     h: F64 = np.zeros_like(a)
     for _ in range(2):
-        uv = project_points(frame.to_space(a, b, h) + tile.displacement_mm, tile.intrinsics)
+        uv = project_points(tile.to_camera(frame.to_space(a, b, h)), tile.intrinsics)
         uv = np.where(np.isfinite(uv), uv, -10.0)
         h_new, weight = _bilinear(height_img, support, uv)
         h = np.where(weight > 0, h_new, h)
@@ -252,6 +287,8 @@ def sample_tile(tile: TileMap, frame: PanelFrame, grid: PanelGrid) -> TileSample
         valid=valid,
         truth_mm=truth,
         name=tile.name,
+        height_mm=np.where(valid, h, nan),
+        support=weight,
     )
 
 

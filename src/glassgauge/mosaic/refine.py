@@ -1,0 +1,378 @@
+"""Refine the tiles' stage offsets from their overlaps, where the data determine them.
+
+A stage reading error moves a tile's points rigidly on the panel. Two kinds
+of structure in an overlap of tiles ``j`` and ``k`` reveal it:
+
+- **The front surfaces.** Both tiles measured the same front surface, so the
+  height difference ``h_j - h_k`` above the panel plane, fitted by
+  ``alpha + beta a + gamma b``, is the difference of the tiles' offsets along
+  the normal and of their tilts. It is always there where tiles overlap.
+- **The outline.** Where the panel's edge lies inside both tiles' views, the
+  edge of what each measured is the same line on the panel. With ``w`` the
+  support of a tile's measured pixels on the panel grid (smoothed by a
+  Gaussian), a lateral shift ``c`` of tile ``k`` changes it by
+  ``-grad(w) . c``, so ``w_j - w_k = grad(w) . (c_j - c_k)`` on the band where
+  both edges coincide. It fixes the offset across the edge only: a straight
+  edge says nothing about a shift along it, a uniform interior nothing at all.
+
+A thickness gradient is not used: for a wedge of slope ``g`` the overlap's
+mean difference ``b_j - b_k + g . (c_j - c_k)`` mixes the lateral offset with
+a tile-wise thickness offset ``b`` (a drift), which one linear gradient
+cannot separate; the overlap test reports it instead.
+
+Each overlap gives a relative offset ``Delta_jk`` with an information matrix
+``W_jk``; all overlaps are solved jointly by least squares,
+
+    min sum_jk (x_j - x_k - Delta_jk)^T W_jk (x_j - x_k - Delta_jk),
+
+whose normal matrix ``H`` is singular along the common shift of tiles linked
+by data: that shift is not observable (it only moves the panel's origin) and
+is fixed by the stage readings, the minimum-norm solution ``x = H^+ g`` with
+covariance ``H^+``. A parameter whose information ``H_ii`` or whose standard
+deviation in ``H^+`` leaves it uncertain by more than half a pixel footprint
+is not determined: the stage reading is kept and the summary says so. The
+outline's position in a binary mask is known to half a pixel, so each edge
+carries a floor of ``footprint / sqrt(12)`` per tile (not averaged along
+the edge: an edge parallel to the pixel rows has the same rounding in every
+column). The fit is linearised, so it is repeated with the tiles moved by the
+estimate until the update is below 2 % of a footprint.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+from scipy.spatial.transform import Rotation
+
+from glassgauge.errors import GlassgaugeError
+from glassgauge.mosaic.stitch import PanelFrame, PanelGrid, TileMap, TileSample, fit_panel_frame, panel_grid, sample_tile
+
+__all__ = ["OffsetRefinement", "RefineParams", "TileCorrection", "refine_offsets"]
+
+F64 = NDArray[np.float64]
+
+#: Length over which a tilt is expressed as a height change (keeps the normal equations well scaled), mm.
+_TILT_LENGTH_MM = 100.0
+
+
+@dataclass(frozen=True)
+class RefineParams:
+    """Settings of :func:`refine_offsets`.
+
+    Parameters
+    ----------
+    determined_fraction : float
+        A correction is applied when its standard deviation is below this
+        fraction of the pixel footprint on the panel.
+    smoothing_px : float
+        Gaussian sigma of the outline's support field, in pixel footprints
+        (it sets the capture range of one linearised step).
+    min_edge_samples : int
+        Edge samples an overlap needs along a direction to count it.
+    max_iterations : int
+        Linearised steps at most.
+    """
+
+    determined_fraction: float = 0.5
+    smoothing_px: float = 2.0
+    min_edge_samples: int = 20
+    max_iterations: int = 6
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.determined_fraction) and 0 < self.determined_fraction <= 2):
+            raise GlassgaugeError(f"RefineParams.determined_fraction: expected (0, 2], got {self.determined_fraction!r}")
+        if not (math.isfinite(self.smoothing_px) and 0.5 <= self.smoothing_px <= 20):
+            raise GlassgaugeError(f"RefineParams.smoothing_px: expected [0.5, 20] pixels, got {self.smoothing_px!r}")
+        if not 3 <= int(self.min_edge_samples) <= 100_000:
+            raise GlassgaugeError(f"RefineParams.min_edge_samples: expected [3, 100000], got {self.min_edge_samples!r}")
+        if not 1 <= int(self.max_iterations) <= 50:
+            raise GlassgaugeError(f"RefineParams.max_iterations: expected [1, 50], got {self.max_iterations!r}")
+
+
+@dataclass(frozen=True)
+class TileCorrection:
+    """The refinement of one tile's placement, panel coordinates.
+
+    ``lateral_mm`` moves the tile's points along ``e_1`` and ``e_2``;
+    ``normal_mm`` along the normal at the tile's centre; ``tilt_mrad`` is the
+    height slope added along ``a`` and ``b``. Standard deviations are those
+    relative to the tiles it is linked to (their common shift is the stage's);
+    ``inf`` where the overlaps carry no information. A component that is not
+    ``determined`` is left at the stage reading (its correction is 0).
+    """
+
+    name: str
+    lateral_mm: tuple[float, float]
+    lateral_std_mm: tuple[float, float]
+    lateral_determined: tuple[bool, bool]
+    normal_mm: float
+    normal_std_mm: float
+    tilt_mrad: tuple[float, float]
+    tilt_std_mrad: tuple[float, float]
+    height_determined: bool
+    footprint_mm: float
+
+    def translation_mm(self, frame: PanelFrame) -> F64:
+        """The applied correction as a camera-frame vector (stage-origin frame), mm."""
+        return self.lateral_mm[0] * frame.e1 + self.lateral_mm[1] * frame.e2 + self.normal_mm * frame.normal
+
+
+@dataclass(frozen=True, eq=False)
+class OffsetRefinement:
+    """Result of :func:`refine_offsets`.
+
+    ``lateral_cov_mm2`` is the covariance of all lateral corrections, shape
+    ``(2K, 2K)`` ordered ``(a_0, b_0, a_1, b_1, ...)``, zero rows for
+    components that were not determined; :meth:`relative` reads the offset of
+    one tile against another from it.
+    """
+
+    corrections: tuple[TileCorrection, ...]
+    frame: PanelFrame
+    lateral_cov_mm2: F64
+    iterations: int
+    converged: bool
+    edge_overlaps: tuple[tuple[str, str, int], ...]
+
+    def relative(self, j: int, k: int, axis: int) -> tuple[float, float]:
+        """Correction of tile ``j`` minus that of tile ``k`` along panel axis ``axis`` (0: a, 1: b), with its std."""
+        cj, ck = self.corrections[j], self.corrections[k]
+        if not (cj.lateral_determined[axis] and ck.lateral_determined[axis]):
+            return float("nan"), float("inf")
+        i1, i2 = 2 * j + axis, 2 * k + axis
+        c = self.lateral_cov_mm2
+        var = c[i1, i1] + c[i2, i2] - 2.0 * c[i1, i2]
+        return cj.lateral_mm[axis] - ck.lateral_mm[axis], float(np.sqrt(max(var, 0.0)))
+
+
+@dataclass
+class _Pair:
+    j: int
+    k: int
+    delta: F64
+    info: F64
+
+
+def _height_pair(sj: TileSample, sk: TileSample, a: F64, b: F64, pick: NDArray[np.bool_]) -> _Pair | None:
+    """Relative offset along the normal and tilt of two tiles from their front heights (module docstring)."""
+    diff = (sj.height_mm - sk.height_mm)[pick]
+    if diff.size < 10:
+        return None
+    design = np.column_stack([np.ones(diff.size), a[pick] / _TILT_LENGTH_MM, b[pick] / _TILT_LENGTH_MM])
+    coef, *_ = np.linalg.lstsq(design, diff, rcond=None)
+    resid = diff - design @ coef
+    sigma2 = max(float(resid @ resid) / max(diff.size - 3, 1), 1e-12)
+    info = design.T @ design / sigma2
+    # Heights of tile j exceed those of tile k by the fit: tile j's correction is lower by it.
+    return _Pair(0, 0, -coef, info)
+
+
+def _outline_pair(sj: TileSample, sk: TileSample, grid: PanelGrid, sigma_px: float, sigma_q2: float,
+                  min_samples: int) -> tuple[_Pair, int] | None:
+    """Relative lateral offset of two tiles from the outline both measured up to (module docstring)."""
+    h = grid.spacing_mm
+    wj = ndimage.gaussian_filter(sj.support, sigma_px, mode="constant")
+    wk = ndimage.gaussian_filter(sk.support, sigma_px, mode="constant")
+    gj = np.stack(np.gradient(wj, h)[::-1], axis=-1)
+    gk = np.stack(np.gradient(wk, h)[::-1], axis=-1)
+    nj, nk = np.linalg.norm(gj, axis=-1), np.linalg.norm(gk, axis=-1)
+    # A quarter of the steepest slope of a smoothed unit step: samples on an edge of both tiles.
+    threshold = 0.25 / (math.sqrt(2.0 * math.pi) * sigma_px * h)
+    band = (nj > threshold) & (nk > threshold) & (np.sum(gj * gk, axis=-1) > 0.8 * nj * nk)
+    if band.sum() < min_samples:
+        return None
+    g = 0.5 * (gj + gk)[band]
+    r = (wj - wk)[band]
+    normal = g.T @ g
+    rhs = g.T @ r
+    lam, vec = np.linalg.eigh(normal)
+    strong = lam >= min_samples * threshold**2
+    if not strong.any():
+        return None
+    resid_var = float(np.mean(r**2))
+    delta = np.zeros(2)
+    info = np.zeros((2, 2))
+    for i in np.flatnonzero(strong):
+        v = vec[:, i]
+        delta += v * (v @ rhs) / lam[i]
+        info += np.outer(v, v) / (sigma_q2 + resid_var / lam[i])
+    return _Pair(0, 0, delta, info), int(band.sum())
+
+
+def _solve(n_tiles: int, dim: int, pairs: Sequence[_Pair], max_std: F64) -> tuple[F64, F64, NDArray[np.bool_]]:
+    """Joint least squares of relative offsets with the minimum-norm gauge (module docstring).
+
+    Returns the corrections ``(K, dim)``, their covariance ``(K dim, K dim)``
+    and which components are determined ``(K, dim)``.
+    """
+    n = n_tiles * dim
+    hess = np.zeros((n, n))
+    grad = np.zeros(n)
+    for p in pairs:
+        sj, sk = slice(p.j * dim, (p.j + 1) * dim), slice(p.k * dim, (p.k + 1) * dim)
+        hess[sj, sj] += p.info
+        hess[sk, sk] += p.info
+        hess[sj, sk] -= p.info
+        hess[sk, sj] -= p.info
+        grad[sj] += p.info @ p.delta
+        grad[sk] -= p.info @ p.delta
+    limit = np.repeat(max_std, dim) if max_std.ndim == 1 else max_std.ravel()
+    keep = np.diag(hess) > 1.0 / limit**2
+    cov = np.zeros((n, n))
+    x = np.zeros(n)
+    for _ in range(n):
+        idx = np.flatnonzero(keep)
+        if idx.size == 0:
+            break
+        sub = np.linalg.pinv(hess[np.ix_(idx, idx)], rcond=1e-10, hermitian=True)
+        std = np.sqrt(np.clip(np.diag(sub), 0.0, None))
+        weak = std > limit[idx]
+        # A tile alone in its linked set has no relative information (its variance in H^+ is zero).
+        if not weak.any():
+            cov[np.ix_(idx, idx)] = sub
+            x[idx] = sub @ grad[idx]
+            break
+        keep[idx[weak]] = False
+    return x.reshape(n_tiles, dim), cov, keep.reshape(n_tiles, dim)
+
+
+def _placed(tile: TileMap, frame: PanelFrame, centre_ab: F64, lateral: F64, height: F64) -> TileMap:
+    """The tile with the total correction applied: a rotation about its centre and a translation."""
+    pivot = frame.to_space(centre_ab[0], centre_ab[1], 0.0)
+    tilt_a, tilt_b = height[1] / _TILT_LENGTH_MM, height[2] / _TILT_LENGTH_MM
+    # A height slope (tilt_a, tilt_b) is the rotation tilt_b e1 - tilt_a e2 about the centre.
+    rotvec = tilt_b * frame.e1 - tilt_a * frame.e2
+    normal = height[0] + tilt_a * centre_ab[0] + tilt_b * centre_ab[1]
+    shift = lateral[0] * frame.e1 + lateral[1] * frame.e2 + normal * frame.normal
+    return replace(tile, rotation=Rotation.from_rotvec(rotvec).as_matrix(), pivot_mm=pivot, correction_mm=shift)
+
+
+def _pairs(samples: Sequence[TileSample], grid: PanelGrid, footprints: F64, stride: int,
+           params: RefineParams) -> tuple[list[_Pair], list[_Pair], list[tuple[int, int, int]]]:
+    """Height and outline relations of every overlapping pair of tiles."""
+    a, b = grid.coordinates()
+    sub = np.zeros((grid.rows, grid.cols), dtype=bool)
+    sub[::stride, ::stride] = True
+    heights, outlines, edges = [], [], []
+    sigma_px = params.smoothing_px * float(np.median(footprints)) / grid.spacing_mm
+    for j in range(len(samples)):
+        for k in range(j + 1, len(samples)):
+            both = samples[j].valid & samples[k].valid
+            if not both.any():
+                continue
+            hp = _height_pair(samples[j], samples[k], a, b, both & sub)
+            if hp is not None:
+                heights.append(replace(hp, j=j, k=k))
+            sigma_q2 = (footprints[j] ** 2 + footprints[k] ** 2) / 12.0
+            op = _outline_pair(samples[j], samples[k], grid, sigma_px, sigma_q2, params.min_edge_samples)
+            if op is not None:
+                outlines.append(replace(op[0], j=j, k=k))
+                edges.append((j, k, op[1]))
+    return heights, outlines, edges
+
+
+def refine_offsets(
+    tiles: Sequence[TileMap],
+    stage_axis: F64,
+    *,
+    spacing_mm: float = 2.0,
+    independent_mm: float = 12.0,
+    params: RefineParams | None = None,
+) -> tuple[list[TileMap], OffsetRefinement]:
+    """Refine the tiles' placement from their overlaps (module docstring).
+
+    Parameters
+    ----------
+    tiles : sequence of TileMap
+        At least 2 tiles placed by their stage readings.
+    stage_axis : ndarray, shape (3,)
+        First stage axis in the camera frame (orients the panel frame).
+    spacing_mm : float
+        Panel grid spacing, mm.
+    independent_mm : float
+        Spacing at which the height errors are close to independent, mm.
+    params : RefineParams, optional
+        Thresholds and iterations.
+
+    Returns
+    -------
+    tiles : list of TileMap
+        The tiles with the determined corrections applied.
+    refinement : OffsetRefinement
+        Every tile's correction, its standard deviation and whether it was applied.
+    """
+    params = RefineParams() if params is None else params
+    if len(tiles) < 2:
+        raise GlassgaugeError(f"refine offsets: expected at least 2 tiles, got {len(tiles)}")
+    frame = fit_panel_frame(np.concatenate([t.panel_points() for t in tiles]), np.asarray(stage_axis, float))
+    footprints = np.array([t.footprint_mm for t in tiles])
+    if not np.all(np.isfinite(footprints)):
+        raise GlassgaugeError("refine offsets: a tile measured no pixel; nothing to place on the panel")
+    # Room around the outline for the smoothed edge of the support field.
+    grid = panel_grid(frame, tiles, spacing_mm, margin_mm=4.0 * params.smoothing_px * float(footprints.max()))
+    centres = np.array([frame.to_panel(t.panel_points()).mean(axis=0) for t in tiles])
+    stride = max(1, int(np.ceil(independent_mm / spacing_mm)))
+    limit = params.determined_fraction * footprints
+    lateral = np.zeros((len(tiles), 2))
+    height = np.zeros((len(tiles), 3))
+    placed = list(tiles)
+    converged = False
+    iterations = 0
+    for iterations in range(1, params.max_iterations + 1):
+        samples = [sample_tile(t, frame, grid) for t in placed]
+        heights, outlines, edges = _pairs(samples, grid, footprints, stride, params)
+        dh, cov_h, det_h = _solve(len(tiles), 3, heights, np.repeat(limit, 3).reshape(-1, 3))
+        dl, cov_l, det_l = _solve(len(tiles), 2, outlines, limit)
+        height += np.where(det_h, dh, 0.0)
+        lateral += np.where(det_l, dl, 0.0)
+        placed = [_placed(t, frame, c, lat, hgt) for t, c, lat, hgt in zip(tiles, centres, lateral, height, strict=True)]
+        if np.max(np.abs(dl)) < 0.02 * footprints.min() and np.max(np.abs(dh[:, 0])) < 0.02 * footprints.min():
+            converged = True
+            break
+    corrections = _corrections(tiles, centres, lateral, height, cov_l, det_l, cov_h, det_h, footprints)
+    names = [t.name for t in tiles]
+    return placed, OffsetRefinement(
+        corrections=corrections,
+        frame=frame,
+        lateral_cov_mm2=cov_l,
+        iterations=iterations,
+        converged=converged,
+        edge_overlaps=tuple((names[j], names[k], n) for j, k, n in edges),
+    )
+
+
+def _corrections(tiles: Sequence[TileMap], centres: F64, lateral: F64, height: F64, cov_l: F64,
+                 det_l: NDArray[np.bool_], cov_h: F64, det_h: NDArray[np.bool_], footprints: F64,
+                 ) -> tuple[TileCorrection, ...]:
+    out = []
+    inf = float("inf")
+    for k, tile in enumerate(tiles):
+        var_l = np.diag(cov_l)[2 * k : 2 * k + 2]
+        block = cov_h[3 * k : 3 * k + 3, 3 * k : 3 * k + 3]
+        # The normal offset at the tile's centre: n + t_a a_c + t_b b_c (tilts per _TILT_LENGTH_MM).
+        lever = np.array([1.0, centres[k, 0] / _TILT_LENGTH_MM, centres[k, 1] / _TILT_LENGTH_MM])
+        determined = bool(det_h[k].all())
+        tilt_std = np.sqrt(np.diag(block)[1:]) / _TILT_LENGTH_MM * 1e3
+        out.append(
+            TileCorrection(
+                name=tile.name,
+                lateral_mm=(float(lateral[k, 0]), float(lateral[k, 1])),
+                lateral_std_mm=(
+                    float(np.sqrt(var_l[0])) if det_l[k, 0] else inf,
+                    float(np.sqrt(var_l[1])) if det_l[k, 1] else inf,
+                ),
+                lateral_determined=(bool(det_l[k, 0]), bool(det_l[k, 1])),
+                normal_mm=float(lever @ height[k]),
+                normal_std_mm=float(np.sqrt(max(lever @ block @ lever, 0.0))) if determined else inf,
+                tilt_mrad=(float(height[k, 1] / _TILT_LENGTH_MM * 1e3), float(height[k, 2] / _TILT_LENGTH_MM * 1e3)),
+                tilt_std_mrad=(float(tilt_std[0]), float(tilt_std[1])) if determined else (inf, inf),
+                height_determined=determined,
+                footprint_mm=float(footprints[k]),
+            )
+        )
+    return tuple(out)
