@@ -1,4 +1,10 @@
-"""``glassgauge measure CAPTURE_DIR --out DIR``: measure a capture set."""
+"""``glassgauge measure CAPTURE_DIR --out DIR``: measure a capture set, or a mosaic of them.
+
+``CAPTURE_DIR`` may also name a mosaic description (``mosaic.json``, or a
+folder holding one and no capture manifest): then every tile is measured
+with the same options and stitched into one panel map, as ``glassgauge
+mosaic measure`` does, with the same exit codes (docs/mosaic.md).
+"""
 
 from __future__ import annotations
 
@@ -6,6 +12,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from glassgauge.capture import check_capture_depth, read_capture, swapped_conditions_hint
 from glassgauge.cli._common import (
     StagePrinter,
     add_budget_option,
@@ -16,7 +23,10 @@ from glassgauge.cli._common import (
     params_from_args,
     write_and_report,
 )
+from glassgauge.cli.mosaic import add_refine_option, run_mosaic_measurement
 from glassgauge.errors import GlassgaugeError
+from glassgauge.mosaic import find_mosaic
+from glassgauge.pipeline import measure
 
 
 def register(subparsers: Any) -> None:
@@ -30,17 +40,21 @@ def register(subparsers: Any) -> None:
             "summary.json and report.html into --out. All lengths are in mm. Exit codes below."
         ),
     )
-    parser.add_argument("capture_dir", type=Path, help="capture directory with manifest.json")
+    parser.add_argument(
+        "capture_dir", type=Path,
+        help="capture directory with manifest.json, or a mosaic description (mosaic.json or its folder)",
+    )
     add_measure_options(parser)
     add_budget_option(parser)
+    add_refine_option(parser)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``glassgauge measure``."""
-    from glassgauge.capture import check_capture_depth, read_capture, swapped_conditions_hint
-    from glassgauge.pipeline import measure
-
+    mosaic = find_mosaic(args.capture_dir)
+    if mosaic is not None:
+        return run_mosaic_measurement(args, mosaic)
     params = params_from_args(args)
     max_pixels = max_pixels_from_args(args)
     with check_out_dir(args.out, args.overwrite) as reserved:

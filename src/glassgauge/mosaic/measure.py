@@ -1,43 +1,53 @@
 """Measure a mosaic: every tile through the pipeline, then one stitched panel map.
 
 This module orchestrates only: :func:`glassgauge.pipeline.measure` measures
-each tile, :func:`glassgauge.mosaic.stitch.stitch_tiles` places the tiles on
-the panel and :func:`summarize_panel` states the result with the overlaps'
-agreement.
+each tile, :func:`glassgauge.mosaic.refine.refine_offsets` refines the stage
+offsets where the overlaps determine them,
+:func:`glassgauge.mosaic.stitch.stitch_tiles` places the tiles on the panel
+and :func:`glassgauge.mosaic.summary.summarize_panel` states the result.
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable
+import os
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
-from glassgauge.capture import read_capture
+from glassgauge.camera import Intrinsics
+from glassgauge.capture import DEFAULT_MAX_PIXELS, read_capture
 from glassgauge.errors import GlassgaugeError
 from glassgauge.measurement import Measurement
-from glassgauge.metrics import coverage, thickness_error_stats
-from glassgauge.mosaic.spec import MosaicSpec
+from glassgauge.mosaic.refine import OffsetRefinement, RefineParams, refine_offsets
+from glassgauge.mosaic.spec import MosaicSpec, find_mosaic, load_mosaic
 from glassgauge.mosaic.stitch import PanelMap, TileMap, stitch_tiles
 from glassgauge.pipeline import MeasureParams, measure
-from glassgauge.reconstruct import SolverParams
 
-__all__ = ["MosaicResult", "measure_mosaic", "summarize_panel", "tile_map"]
+__all__ = ["MosaicResult", "measure_mosaic", "stitch_mosaic", "tile_map"]
 
 
 @dataclass(frozen=True, eq=False)
 class MosaicResult:
-    """A measured mosaic: the panel map and each tile's own measurement summary."""
+    """A measured mosaic: the panel map, each tile's measurement and the refinement of the offsets.
+
+    ``refinement`` is None when the stage readings were used as given.
+    ``footprint_mm`` is the median pixel footprint on the panel and
+    ``independent_mm`` the spacing at which map errors are close to
+    independent (the solver window's footprint).
+    """
 
     spec: MosaicSpec
     panel: PanelMap
     tiles: tuple[Measurement, ...]
     params: MeasureParams
+    refinement: OffsetRefinement | None = None
+    footprint_mm: float = float("nan")
+    independent_mm: float = float("nan")
+    intrinsics: tuple[Intrinsics, ...] = ()
 
 
-def tile_map(m: Measurement, spec: MosaicSpec, index: int, intrinsics: Any) -> TileMap:
+def tile_map(m: Measurement, spec: MosaicSpec, index: int, intrinsics: Intrinsics) -> TileMap:
     """The stitcher's view of tile ``index``'s measurement."""
     tile = spec.tiles[index]
     return TileMap(
@@ -52,20 +62,42 @@ def tile_map(m: Measurement, spec: MosaicSpec, index: int, intrinsics: Any) -> T
     )
 
 
+def _as_spec(mosaic: MosaicSpec | str | os.PathLike[str]) -> MosaicSpec:
+    if isinstance(mosaic, MosaicSpec):
+        return mosaic
+    path = find_mosaic(mosaic)
+    if path is None:
+        raise GlassgaugeError(
+            f"{mosaic}: expected a mosaic description (mosaic.json, or a folder holding one and no manifest.json)"
+        )
+    return load_mosaic(path)
+
+
 def measure_mosaic(
-    spec: MosaicSpec,
+    mosaic: MosaicSpec | str | os.PathLike[str],
     params: MeasureParams | None = None,
     *,
+    refine: bool = True,
+    refine_params: RefineParams | None = None,
+    max_pixels: int = DEFAULT_MAX_PIXELS,
     on_tile: Callable[[int, str], None] | None = None,
 ) -> MosaicResult:
-    """Measure every tile of a mosaic and stitch them.
+    """Measure every tile of a mosaic, refine the offsets and stitch the panel.
 
     Parameters
     ----------
-    spec : MosaicSpec
-        The tiles and their stage readings (:func:`glassgauge.mosaic.load_mosaic`).
+    mosaic : MosaicSpec or path
+        The tiles and their stage readings: a :class:`MosaicSpec`, a
+        ``mosaic.json`` or a folder holding one (docs/mosaic.md).
     params : MeasureParams, optional
         Settings of every tile's measurement.
+    refine : bool
+        Refine the stage offsets from the overlaps where the data determine
+        them (:mod:`glassgauge.mosaic.refine`); False uses the readings as given.
+    refine_params : RefineParams, optional
+        Thresholds of the refinement.
+    max_pixels : int
+        Reading budget of each tile's capture (``glassgauge.capture.read_capture``).
     on_tile : callable, optional
         Called with ``(index, capture name)`` as each tile starts.
 
@@ -73,14 +105,14 @@ def measure_mosaic(
     -------
     MosaicResult
     """
+    spec = _as_spec(mosaic)
     params = MeasureParams() if params is None else params
-    maps = []
     measurements = []
-    footprints = []
+    intrinsics = []
     for k, tile in enumerate(spec.tiles):
         if on_tile is not None:
             on_tile(k, tile.capture.name)
-        capture = read_capture(tile.capture)
+        capture = read_capture(tile.capture, max_pixels=max_pixels)
         m = measure(capture, params, source=str(tile.capture))
         if not m.position_determined:
             raise GlassgaugeError(
@@ -89,98 +121,44 @@ def measure_mosaic(
                 "(metadata.front_distance_mm), a mount or front-surface markers (docs/mosaic.md)"
             )
         measurements.append(m)
-        maps.append(tile_map(m, spec, k, capture.sensor.intrinsics))
-        z = m.front_mm[..., 2][m.valid]
-        if z.size:
-            footprints.append(float(np.median(z)) / capture.sensor.intrinsics.fx)
-    footprint = float(np.median(footprints)) if footprints else spec.grid_mm
+        intrinsics.append(capture.sensor.intrinsics)
+        del capture
+    return stitch_mosaic(spec, measurements, intrinsics, params, refine=refine, refine_params=refine_params)
+
+
+def stitch_mosaic(
+    spec: MosaicSpec,
+    measurements: Sequence[Measurement],
+    intrinsics: Sequence[Intrinsics],
+    params: MeasureParams,
+    *,
+    refine: bool = True,
+    refine_params: RefineParams | None = None,
+) -> MosaicResult:
+    """Refine the offsets and stitch tiles that are already measured (the second half of :func:`measure_mosaic`).
+
+    ``measurements[k]`` and ``intrinsics[k]`` belong to ``spec.tiles[k]``;
+    the same measurements can be stitched with other stage readings.
+    """
+    if not len(measurements) == len(intrinsics) == len(spec.tiles):
+        raise GlassgaugeError(
+            f"stitch mosaic: expected one measurement and camera per tile ({len(spec.tiles)}), "
+            f"got {len(measurements)} and {len(intrinsics)}"
+        )
+    maps = [tile_map(m, spec, k, cam) for k, (m, cam) in enumerate(zip(measurements, intrinsics, strict=True))]
+    empty = [t.name for t in maps if t.valid.sum() < 3]
+    if empty:
+        raise GlassgaugeError(f"mosaic: tiles {empty} measured fewer than 3 pixels; nothing to place on the panel")
+    footprint = float(np.median([t.footprint_mm for t in maps]))
     # Errors of neighbouring pixels share the solver's averaging window.
-    independent_mm = SolverParams().window * footprint
-    panel = stitch_tiles(maps, spec.stage_axes_camera[0], spacing_mm=spec.grid_mm, independent_mm=independent_mm)
-    return MosaicResult(spec, panel, tuple(measurements), params)
-
-
-def _num(value: float) -> float | None:
-    return float(value) if math.isfinite(value) else None
-
-
-def summarize_panel(result: MosaicResult) -> dict[str, Any]:
-    """Summary of a stitched panel: thickness statistics, coverage, overlaps, errors against truth."""
-    panel = result.panel
-    valid = panel.valid
-    t = panel.thickness_mm[valid]
-    h = panel.grid.spacing_mm
-    out: dict[str, Any] = {
-        "schema": "glassgauge-mosaic-summary/1",
-        "name": result.spec.name,
-        "n_tiles": len(result.tiles),
-        "grid_mm": h,
-        "panel_extent_mm": [panel.grid.cols * h, panel.grid.rows * h],
-        "measured_area_mm2": float(valid.sum() * h * h),
-        "thickness_mean_mm": _num(float(t.mean())) if t.size else None,
-        "thickness_std_mm": _num(float(t.std())) if t.size else None,
-        "thickness_min_mm": _num(float(t.min())) if t.size else None,
-        "thickness_max_mm": _num(float(t.max())) if t.size else None,
-        "uncertainty_median_mm": _num(float(np.median(panel.uncertainty_mm[valid]))) if t.size else None,
-        "overlap_fraction": float((panel.tile_count[valid] > 1).mean()) if t.size else 0.0,
-        "overlaps": [
-            {
-                "tiles": [o.tile_a, o.tile_b],
-                "n_overlap_px": o.n_overlap_px,
-                "n_points": o.n_points,
-                "chi2_reduced": _num(o.chi2_reduced),
-                "p_value": _num(o.p_value),
-                "mean_difference_mm": _num(o.mean_difference_mm),
-                "mean_difference_std_mm": _num(o.mean_difference_std_mm),
-                "consistent": o.consistent,
-            }
-            for o in panel.overlaps
-        ],
-        "overlaps_consistent": all(o.consistent for o in panel.overlaps),
-        "tiles": [
-            {
-                "capture": tile.capture.name,
-                "offset_mm": list(tile.offset_mm),
-                "panel_coverage": float(cov),
-                "thickness_mean_mm": _num(float(np.nanmean(np.where(m.valid, m.thickness_mm, np.nan))))
-                if m.valid.any()
-                else None,
-            }
-            for tile, m, cov in zip(result.spec.tiles, result.tiles, panel.tile_coverage, strict=True)
-        ],
-        "frame": {
-            "origin_mm": panel.frame.origin_mm.tolist(),
-            "e1": panel.frame.e1.tolist(),
-            "e2": panel.frame.e2.tolist(),
-            "normal": panel.frame.normal.tolist(),
-            "a0_mm": panel.grid.a0_mm,
-            "b0_mm": panel.grid.b0_mm,
-        },
-    }
-    tol, nominal = result.params.tolerance_mm, result.params.nominal_mm
-    if tol is not None and nominal is not None and t.size:
-        failing = np.abs(t - nominal) > tol
-        out["nominal_mm"] = nominal
-        out["tolerance_mm"] = tol
-        out["pass"] = not bool(failing.any())
-        out["failing_fraction"] = float(failing.mean())
-        out["failing_area_mm2"] = float(failing.sum() * h * h)
-    if panel.truth_mm is not None:
-        region = valid & np.isfinite(panel.truth_mm)
-        if region.any():
-            err = thickness_error_stats(panel.thickness_mm, panel.truth_mm, region)
-            out["thickness_rmse_mm"] = _num(err["rmse_mm"])
-            out["thickness_bias_mm"] = _num(err["bias_mm"])
-            out["thickness_max_abs_error_mm"] = _num(err["max_abs_mm"])
-            out["uncertainty_coverage_95"] = _num(
-                coverage(panel.thickness_mm, panel.truth_mm, panel.uncertainty_mm, 0.95, mask=region)
-            )
-            glass = np.isfinite(panel.truth_mm)
-            out["measured_fraction_of_glass"] = float(region.sum() / max(int(glass.sum()), 1))
-            seam = (panel.tile_count > 1) & region
-            single = (panel.tile_count == 1) & region
-            for label, where in (("overlap", seam), ("single", single)):
-                if where.any():
-                    e = (panel.thickness_mm - panel.truth_mm)[where]
-                    out[f"rmse_{label}_mm"] = float(np.sqrt(np.mean(e**2)))
-    return out
+    independent_mm = params.solver.window * footprint
+    axis = spec.stage_axes_camera[0]
+    refinement = None
+    if refine:
+        maps, refinement = refine_offsets(
+            maps, axis, spacing_mm=spec.grid_mm, independent_mm=independent_mm, params=refine_params
+        )
+    panel = stitch_tiles(maps, axis, spacing_mm=spec.grid_mm, independent_mm=independent_mm)
+    return MosaicResult(
+        spec, panel, tuple(measurements), params, refinement, footprint, independent_mm, tuple(intrinsics)
+    )

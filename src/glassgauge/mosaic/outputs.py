@@ -7,8 +7,9 @@ measured each sample), ``panel_grid.json`` (the mapping from a sample
 ``(i, j)`` to panel coordinates ``(a, b) = (a0 + j h, b0 + i h)`` mm and to
 the camera frame of the stage origin), ``summary.json``
 (:func:`glassgauge.mosaic.measure.summarize_panel`), ``panel.png`` and a
-self-contained ``report.html`` (the figure embedded, no script, nothing
-external).
+self-contained ``report.html`` (:mod:`glassgauge.report.panel`: verdict
+first, the panel's maps with the tiles' outlines, overlaps, offsets, tiles;
+figures embedded, no script, nothing external).
 
 The directory is written like a measurement's output (a marker file listing
 the files, a lock, fsync, one rename); an existing ``out`` is refused and
@@ -17,8 +18,6 @@ nothing is ever deleted.
 
 from __future__ import annotations
 
-import base64
-import html
 import io
 import json
 import os
@@ -30,11 +29,13 @@ import tifffile
 from matplotlib.figure import Figure
 
 from glassgauge.errors import GlassgaugeError
-from glassgauge.mosaic.measure import MosaicResult, summarize_panel
+from glassgauge.mosaic.measure import MosaicResult
 from glassgauge.mosaic.stitch import PanelMap
+from glassgauge.mosaic.summary import summarize_panel
 from glassgauge.outdir import OutputDir, os_error_message
+from glassgauge.report.panel import PanelView, render_panel_report
 
-__all__ = ["MOSAIC_KIND", "MOSAIC_OUTPUT_FILES", "panel_figure", "write_mosaic_outputs"]
+__all__ = ["MOSAIC_KIND", "MOSAIC_OUTPUT_FILES", "panel_figure", "panel_view", "write_mosaic_outputs"]
 
 #: Kind recorded in the marker of a mosaic's output directory.
 MOSAIC_KIND = "mosaic"
@@ -97,47 +98,21 @@ def _grid_json(panel: PanelMap) -> dict[str, Any]:
     }
 
 
-def _report_html(summary: dict[str, Any], png: bytes) -> str:
-    def fmt(v: Any) -> str:
-        if isinstance(v, float):
-            return f"{v:.4g}"
-        return html.escape(str(v))
-
-    rows = [
-        ("tiles", summary["n_tiles"]),
-        ("mean thickness, mm", summary.get("thickness_mean_mm")),
-        ("std of thickness, mm", summary.get("thickness_std_mm")),
-        ("min / max, mm", f"{fmt(summary.get('thickness_min_mm'))} / {fmt(summary.get('thickness_max_mm'))}"),
-        ("median uncertainty (1 sigma), mm", summary.get("uncertainty_median_mm")),
-        ("measured area, mm²", summary.get("measured_area_mm2")),
-        ("overlaps consistent", summary.get("overlaps_consistent")),
-    ]
-    for key, label in (("thickness_rmse_mm", "RMSE against ground truth, mm"),
-                       ("uncertainty_coverage_95", "coverage of the 95 % interval")):
-        if key in summary:
-            rows.append((label, summary[key]))
-    table = "".join(f"<tr><th>{html.escape(k)}</th><td>{fmt(v)}</td></tr>" for k, v in rows)
-    overlaps = "".join(
-        "<tr>" + "".join(f"<td>{fmt(x)}</td>" for x in (
-            " / ".join(o["tiles"]), o["n_points"], o["chi2_reduced"], o["p_value"],
-            o["mean_difference_mm"], o["mean_difference_std_mm"], o["consistent"])) + "</tr>"
-        for o in summary["overlaps"]
-    )
-    img = base64.b64encode(png).decode("ascii")
-    return (
-        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
-        f"<title>glassgauge panel {html.escape(str(summary['name']))}</title>"
-        "<style>body{font-family:system-ui,sans-serif;max-width:1200px;margin:1.5em auto}"
-        "table{border-collapse:collapse}th,td{border:1px solid #ddd;padding:.25em .6em;text-align:left}"
-        "img{max-width:100%}</style></head><body>"
-        f"<h1>Panel {html.escape(str(summary['name']))}</h1><table>{table}</table>"
-        "<h2>Panel maps (panel coordinates, mm)</h2>"
-        f"<img alt='panel maps' src='data:image/png;base64,{img}'>"
-        "<h2>Tile overlaps</h2><p>chi² per point over samples one solver window apart; "
-        "about 1 when the stated uncertainties hold.</p>"
-        "<table><tr><th>tiles</th><th>points</th><th>chi²/N</th><th>p</th>"
-        f"<th>mean difference, mm</th><th>its std, mm</th><th>consistent</th></tr>{overlaps}</table>"
-        "</body></html>"
+def panel_view(result: MosaicResult) -> PanelView:
+    """The report's view of a measured mosaic (:class:`glassgauge.report.panel.PanelView`)."""
+    panel = result.panel
+    tile_valid = panel.tile_valid if panel.tile_valid is not None else np.zeros((0, *panel.valid.shape), dtype=bool)
+    return PanelView(
+        thickness_mm=panel.thickness_mm,
+        uncertainty_mm=panel.uncertainty_mm,
+        tile_count=panel.tile_count,
+        tile_valid=tile_valid,
+        tile_names=panel.tile_names if panel.tile_valid is not None else (),
+        a0_mm=panel.grid.a0_mm,
+        b0_mm=panel.grid.b0_mm,
+        spacing_mm=panel.grid.spacing_mm,
+        truth_mm=panel.truth_mm,
+        tile_maps=tuple(m.thickness_mm for m in result.tiles),
     )
 
 
@@ -174,4 +149,4 @@ def _write_all(result: MosaicResult, tmp: Path, dpi: float) -> None:
     panel_figure(panel).savefig(buf, format="png", dpi=dpi)
     png = buf.getvalue()
     (tmp / "panel.png").write_bytes(png)
-    (tmp / "report.html").write_text(_report_html(summary, png), encoding="utf-8")
+    (tmp / "report.html").write_text(render_panel_report(summary, panel_view(result), dpi=dpi), encoding="utf-8")

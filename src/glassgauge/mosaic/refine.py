@@ -50,7 +50,15 @@ from scipy import ndimage
 from scipy.spatial.transform import Rotation
 
 from glassgauge.errors import GlassgaugeError
-from glassgauge.mosaic.stitch import PanelFrame, PanelGrid, TileMap, TileSample, fit_panel_frame, panel_grid, sample_tile
+from glassgauge.mosaic.stitch import (
+    PanelFrame,
+    PanelGrid,
+    TileMap,
+    TileSample,
+    fit_panel_frame,
+    panel_grid,
+    sample_tile,
+)
 
 __all__ = ["OffsetRefinement", "RefineParams", "TileCorrection", "refine_offsets"]
 
@@ -85,7 +93,9 @@ class RefineParams:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.determined_fraction) and 0 < self.determined_fraction <= 2):
-            raise GlassgaugeError(f"RefineParams.determined_fraction: expected (0, 2], got {self.determined_fraction!r}")
+            raise GlassgaugeError(
+                f"RefineParams.determined_fraction: expected (0, 2], got {self.determined_fraction!r}"
+            )
         if not (math.isfinite(self.smoothing_px) and 0.5 <= self.smoothing_px <= 20):
             raise GlassgaugeError(f"RefineParams.smoothing_px: expected [0.5, 20] pixels, got {self.smoothing_px!r}")
         if not 3 <= int(self.min_edge_samples) <= 100_000:
@@ -169,7 +179,7 @@ def _height_pair(sj: TileSample, sk: TileSample, a: F64, b: F64, pick: NDArray[n
     sigma2 = max(float(resid @ resid) / max(diff.size - 3, 1), 1e-12)
     info = design.T @ design / sigma2
     # Heights of tile j exceed those of tile k by the fit: tile j's correction is lower by it.
-    return _Pair(0, 0, -coef, info)
+    return _Pair(0, 0, -np.asarray(coef, dtype=np.float64), info)
 
 
 def _outline_pair(sj: TileSample, sk: TileSample, grid: PanelGrid, sigma_px: float, sigma_q2: float,
@@ -323,14 +333,17 @@ def refine_offsets(
     placed = list(tiles)
     converged = False
     iterations = 0
-    for iterations in range(1, params.max_iterations + 1):
+    while iterations < params.max_iterations:
+        iterations += 1
         samples = [sample_tile(t, frame, grid) for t in placed]
         heights, outlines, edges = _pairs(samples, grid, footprints, stride, params)
         dh, cov_h, det_h = _solve(len(tiles), 3, heights, np.repeat(limit, 3).reshape(-1, 3))
         dl, cov_l, det_l = _solve(len(tiles), 2, outlines, limit)
         height += np.where(det_h, dh, 0.0)
         lateral += np.where(det_l, dl, 0.0)
-        placed = [_placed(t, frame, c, lat, hgt) for t, c, lat, hgt in zip(tiles, centres, lateral, height, strict=True)]
+        placed = [
+            _placed(t, frame, c, lat, hgt) for t, c, lat, hgt in zip(tiles, centres, lateral, height, strict=True)
+        ]
         if np.max(np.abs(dl)) < 0.02 * footprints.min() and np.max(np.abs(dh[:, 0])) < 0.02 * footprints.min():
             converged = True
             break

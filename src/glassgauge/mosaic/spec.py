@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,10 +39,12 @@ from numpy.typing import NDArray
 from glassgauge.errors import GlassgaugeError
 
 __all__ = [
+    "MOSAIC_FILE",
     "MOSAIC_FORMAT",
     "MosaicSpec",
     "MosaicTile",
     "Moves",
+    "find_mosaic",
     "load_mosaic",
     "tile_grid_offsets",
     "write_mosaic_spec",
@@ -148,7 +151,7 @@ class MosaicSpec:
         d = tile.offset_mm[0] * self.stage_axes_camera[0] + tile.offset_mm[1] * self.stage_axes_camera[1]
         return d if self.moves == "object" else -d
 
-    def to_dict(self, root: Path | None = None) -> dict[str, Any]:
+    def to_dict(self, root: Path | None = None) -> dict[str, object]:
         """Plain-JSON form; capture paths relative to ``root`` when given."""
 
         def rel(p: Path) -> str:
@@ -188,6 +191,26 @@ def _parse_tiles(raw: object, where: str, root: Path) -> list[MosaicTile]:
         except GlassgaugeError as exc:
             raise GlassgaugeError(f"{where}: tiles[{i}]: {exc}") from exc
     return tiles
+
+
+#: File name of the description inside a session folder.
+MOSAIC_FILE = "mosaic.json"
+
+
+def find_mosaic(path: str | os.PathLike[str]) -> Path | None:
+    """The mosaic description that ``path`` names, or None when it names a capture.
+
+    A file other than a capture manifest is taken as a description
+    (:func:`load_mosaic` checks it); a
+    folder holding ``mosaic.json`` and no capture manifest (``manifest.json``)
+    is a session and its ``mosaic.json`` is returned.
+    """
+    target = Path(path)
+    if target.is_file() and target.name != "manifest.json":
+        return target
+    if target.is_dir() and (target / MOSAIC_FILE).is_file() and not (target / "manifest.json").exists():
+        return target / MOSAIC_FILE
+    return None
 
 
 def load_mosaic(path: str | Path) -> MosaicSpec:

@@ -365,7 +365,8 @@ class PanelMap:
     """The stitched panel: maps on a :class:`PanelGrid` in the :class:`PanelFrame`.
 
     ``tile_count`` is the number of tiles that measured each sample; ``truth_mm``
-    the ground truth resampled the same way (None when any tile lacks it).
+    the ground truth resampled the same way (None when any tile lacks it);
+    ``tile_valid`` (shape ``(K, rows, cols)``) where each tile measured.
     """
 
     thickness_mm: F64
@@ -377,6 +378,7 @@ class PanelMap:
     truth_mm: F64 | None
     tile_names: tuple[str, ...]
     tile_coverage: F64
+    tile_valid: NDArray[np.bool_] | None = None
 
     @property
     def valid(self) -> Mask:
@@ -449,4 +451,5 @@ def stitch_tiles(
         truth_mm=_combine_truth(samples),
         tile_names=tuple(t.name for t in tiles),
         tile_coverage=coverage,
+        tile_valid=np.stack([s.valid for s in samples]),
     )

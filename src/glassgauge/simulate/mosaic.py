@@ -10,11 +10,12 @@ frame). :func:`simulate_mosaic` writes every tile and the mosaic description
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from glassgauge.capture import CaptureSet, write_capture
 from glassgauge.errors import GlassgaugeError
@@ -97,6 +98,18 @@ def _with_front_distance(capture: CaptureSet, std_mm: float, rng: np.random.Gene
     return replace(capture, metadata=meta)
 
 
+def _reading_errors(errors: Mapping[int, Sequence[float]] | None, n_tiles: int) -> NDArray[np.float64]:
+    out = np.zeros((n_tiles, 2))
+    for k, value in (errors or {}).items():
+        vec = np.asarray(value, dtype=np.float64)
+        if not (isinstance(k, int) and 0 <= k < n_tiles) or vec.shape != (2,) or not np.all(np.isfinite(vec)):
+            raise GlassgaugeError(
+                f"reading_errors_mm: expected tile numbers 0..{n_tiles - 1} mapped to 2 finite mm, got {k!r}: {value!r}"
+            )
+        out[k] = vec
+    return out
+
+
 def simulate_mosaic(
     scene: Scene,
     out: str | os.PathLike[str],
@@ -106,6 +119,7 @@ def simulate_mosaic(
     step_mm: Sequence[float] = (600.0, 400.0),
     stage_axes_camera: Sequence[Sequence[float]] = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0)),
     stage_error_mm: float = 0.0,
+    reading_errors_mm: Mapping[int, Sequence[float]] | None = None,
     front_distance_std_mm: float = 0.5,
     seed: int = 0,
     progress: bool = False,
@@ -128,6 +142,10 @@ def simulate_mosaic(
         Standard deviation of the stage's reading error: the panel moves by
         the true displacement, the description records the reading plus an
         error drawn from ``rng`` (0: exact readings).
+    reading_errors_mm : mapping of int to 2 floats, optional
+        A known error added to the recorded reading of tile ``k`` (0-based,
+        row by row), mm along the two stage axes: a session whose refinement
+        of the offsets can be checked against the truth.
     front_distance_std_mm : float
         Each tile records a measured front distance (``metadata.front_distance_mm``,
         e.g. from a laser distance meter), the true median front range plus
@@ -147,8 +165,11 @@ def simulate_mosaic(
     root = Path(out)
     if root.exists():
         raise GlassgaugeError(f"--out {root}: exists; choose a new directory for the mosaic session")
+    if not (np.isfinite(stage_error_mm) and 0 <= stage_error_mm <= 100):
+        raise GlassgaugeError(f"stage_error_mm: expected a standard deviation in [0, 100] mm, got {stage_error_mm!r}")
     axes = np.asarray(stage_axes_camera, dtype=np.float64)
     offsets = tile_grid_offsets(rows, cols, step_mm)
+    known = _reading_errors(reading_errors_mm, len(offsets))
     rng = np.random.default_rng(seed)
     tiles = []
     tmp = root.with_name(f".{root.name}.tmp-mosaic")
@@ -159,8 +180,10 @@ def simulate_mosaic(
         capture = simulate_capture(tile_scene(scene, displacement, name), seed=seed + k, progress=progress)
         capture = _with_front_distance(capture, front_distance_std_mm, rng)
         write_capture(capture, tmp / name)
-        reading = (sx, sy) if stage_error_mm == 0 else tuple(np.add((sx, sy), rng.normal(0, stage_error_mm, 2)))
-        tiles.append(MosaicTile(tmp / name, reading))
+        reading = np.add((sx, sy), known[k])
+        if stage_error_mm > 0:
+            reading = reading + rng.normal(0.0, stage_error_mm, 2)
+        tiles.append(MosaicTile(tmp / name, (float(reading[0]), float(reading[1]))))
     spec = MosaicSpec(tuple(tiles), moves="object", stage_axes_camera=axes, name=scene.name)
     write_mosaic_spec(spec, tmp / "mosaic.json")
     tmp.rename(root)
