@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
 
 from glassgauge.capture import check_capture_depth, read_capture, swapped_conditions_hint
 from glassgauge.cli._common import (
@@ -29,7 +28,7 @@ from glassgauge.mosaic import find_mosaic
 from glassgauge.pipeline import measure
 
 
-def register(subparsers: Any) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``measure`` subcommand."""
     parser = subparsers.add_parser(
         "measure",

@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any
 
 from glassgauge.cli._common import add_budget_option, add_measure_options, max_pixels_from_args, params_from_args
 from glassgauge.errors import GlassgaugeError
@@ -19,7 +18,7 @@ from glassgauge.simulate.mosaic import panel_scene, simulate_mosaic
 from glassgauge.verdict import decide_verdict
 
 
-def register(subparsers: Any) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``mosaic`` subcommand with its ``simulate`` and ``measure`` actions."""
     parser = subparsers.add_parser(
         "mosaic",
