@@ -21,7 +21,7 @@ from glassgauge.errors import GlassgaugeError
 from glassgauge.measurement import Measurement
 from glassgauge.mosaic.refine import OffsetRefinement, RefineParams, refine_offsets
 from glassgauge.mosaic.spec import MosaicSpec, find_mosaic, load_mosaic
-from glassgauge.mosaic.stitch import PanelMap, TileMap, stitch_tiles
+from glassgauge.mosaic.stitch import PanelMap, TileMap, robust_front, stitch_tiles
 from glassgauge.pipeline import MeasureParams, measure
 
 __all__ = ["MosaicResult", "measure_mosaic", "stitch_mosaic", "tile_map"]
@@ -53,7 +53,7 @@ def tile_map(m: Measurement, spec: MosaicSpec, index: int, intrinsics: Intrinsic
     return TileMap(
         thickness_mm=m.thickness_mm,
         uncertainty_mm=m.uncertainty_mm,
-        front_mm=m.front_mm,
+        front_mm=robust_front(m.front_mm, m.valid),
         valid=m.valid,
         intrinsics=intrinsics,
         displacement_mm=spec.displacement_mm(tile),

@@ -12,8 +12,11 @@ of structure in an overlap of tiles ``j`` and ``k`` reveal it:
   support of a tile's measured pixels on the panel grid (smoothed by a
   Gaussian), a lateral shift ``c`` of tile ``k`` changes it by
   ``-grad(w) . c``, so ``w_j - w_k = grad(w) . (c_j - c_k)`` on the band where
-  both edges coincide. It fixes the offset across the edge only: a straight
-  edge says nothing about a shift along it, a uniform interior nothing at all.
+  both edges coincide (both gradients strong, parallel and alike, and away
+  from any edge of one tile only: where the end of one tile's view meets the
+  other's outline the difference is not a shift). It fixes the offset across
+  the edge only: a straight edge says nothing about a shift along it, a
+  uniform interior nothing at all.
 
 A thickness gradient is not used: for a wedge of slope ``g`` the overlap's
 mean difference ``b_j - b_k + g . (c_j - c_k)`` mixes the lateral offset with
@@ -35,7 +38,9 @@ outline's position in a binary mask is known to half a pixel, so each edge
 carries a floor of ``footprint / sqrt(12)`` per tile (not averaged along
 the edge: an edge parallel to the pixel rows has the same rounding in every
 column). The fit is linearised, so it is repeated with the tiles moved by the
-estimate until the update is below 2 % of a footprint.
+estimate until the update is below 2 % of a footprint; a fit that is still
+moving after ``max_iterations`` steps determines nothing laterally, and the
+stage readings are kept.
 """
 
 from __future__ import annotations
@@ -84,12 +89,17 @@ class RefineParams:
         Edge samples an overlap needs along a direction to count it.
     max_iterations : int
         Linearised steps at most.
+    stage_std_mm : float
+        Stated accuracy of the stage readings (one sigma), mm. A lateral
+        correction beyond ``4 sqrt(stage_std^2 + std^2)`` is not a stage error
+        but a failure of the cue, and the lateral refinement is then rejected.
     """
 
     determined_fraction: float = 0.5
     smoothing_px: float = 2.0
     min_edge_samples: int = 20
     max_iterations: int = 6
+    stage_std_mm: float = 1.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.determined_fraction) and 0 < self.determined_fraction <= 2):
@@ -100,6 +110,8 @@ class RefineParams:
             raise GlassgaugeError(f"RefineParams.smoothing_px: expected [0.5, 20] pixels, got {self.smoothing_px!r}")
         if not 3 <= int(self.min_edge_samples) <= 100_000:
             raise GlassgaugeError(f"RefineParams.min_edge_samples: expected [3, 100000], got {self.min_edge_samples!r}")
+        if not (math.isfinite(self.stage_std_mm) and 0 < self.stage_std_mm <= 100):
+            raise GlassgaugeError(f"RefineParams.stage_std_mm: expected (0, 100] mm, got {self.stage_std_mm!r}")
         if not 1 <= int(self.max_iterations) <= 50:
             raise GlassgaugeError(f"RefineParams.max_iterations: expected [1, 50], got {self.max_iterations!r}")
 
@@ -148,6 +160,7 @@ class OffsetRefinement:
     iterations: int
     converged: bool
     edge_overlaps: tuple[tuple[str, str, int], ...]
+    lateral_status: str = "applied"
 
     def relative(self, j: int, k: int, axis: int) -> tuple[float, float]:
         """Correction of tile ``j`` minus that of tile ``k`` along panel axis ``axis`` (0: a, 1: b), with its std."""
@@ -182,6 +195,28 @@ def _height_pair(sj: TileSample, sk: TileSample, a: F64, b: F64, pick: NDArray[n
     return _Pair(0, 0, -np.asarray(coef, dtype=np.float64), info)
 
 
+def _edge_threshold(sigma_px: float, h: float) -> float:
+    """A quarter of the steepest slope of a unit step smoothed by ``sigma_px`` samples, per mm."""
+    return 0.25 / (math.sqrt(2.0 * math.pi) * sigma_px * h)
+
+
+def _common_edge(gj: F64, gk: F64, nj: F64, nk: F64, sigma_px: float, h: float) -> NDArray[np.bool_]:
+    """Samples on an edge that both tiles measured up to: gradients strong, parallel and alike.
+
+    An edge of one tile only (the end of its view, a hole) says nothing about
+    the other, and where it meets a common edge (a view's corner on the
+    panel's outline) the residual is not a shift; the band keeps away from it
+    by two reaches of the smoothing.
+    """
+    threshold = _edge_threshold(sigma_px, h)
+    ej, ek = nj > threshold, nk > threshold
+    alike = (np.sum(gj * gk, axis=-1) > 0.8 * nj * nk) & (nj < 2.0 * nk) & (nk < 2.0 * nj)
+    reach = max(1, math.ceil(3.0 * sigma_px))
+    only = (ej & ~ndimage.binary_dilation(ek, iterations=reach)) | (ek & ~ndimage.binary_dilation(ej, iterations=reach))
+    near_only = ndimage.binary_dilation(only, iterations=2 * reach) if only.any() else only
+    return ej & ek & alike & ~near_only
+
+
 def _outline_pair(sj: TileSample, sk: TileSample, grid: PanelGrid, sigma_px: float, sigma_q2: float,
                   min_samples: int) -> tuple[_Pair, int] | None:
     """Relative lateral offset of two tiles from the outline both measured up to (module docstring)."""
@@ -191,9 +226,8 @@ def _outline_pair(sj: TileSample, sk: TileSample, grid: PanelGrid, sigma_px: flo
     gj = np.stack(np.gradient(wj, h)[::-1], axis=-1)
     gk = np.stack(np.gradient(wk, h)[::-1], axis=-1)
     nj, nk = np.linalg.norm(gj, axis=-1), np.linalg.norm(gk, axis=-1)
-    # A quarter of the steepest slope of a smoothed unit step: samples on an edge of both tiles.
-    threshold = 0.25 / (math.sqrt(2.0 * math.pi) * sigma_px * h)
-    band = (nj > threshold) & (nk > threshold) & (np.sum(gj * gk, axis=-1) > 0.8 * nj * nk)
+    band = _common_edge(gj, gk, nj, nk, sigma_px, h)
+    threshold = _edge_threshold(sigma_px, h)
     if band.sum() < min_samples:
         return None
     g = 0.5 * (gj + gk)[band]
@@ -347,6 +381,14 @@ def refine_offsets(
         if np.max(np.abs(dl)) < 0.02 * footprints.min() and np.max(np.abs(dh[:, 0])) < 0.02 * footprints.min():
             converged = True
             break
+    status = _lateral_status(converged, lateral, cov_l, det_l, params)
+    if status != "applied":
+        # A fit that keeps moving, or moves a tile beyond the stage's accuracy, determines nothing laterally.
+        lateral[:] = 0.0
+        det_l[:] = False
+        placed = [
+            _placed(t, frame, c, lat, hgt) for t, c, lat, hgt in zip(tiles, centres, lateral, height, strict=True)
+        ]
     corrections = _corrections(tiles, centres, lateral, height, cov_l, det_l, cov_h, det_h, footprints)
     names = [t.name for t in tiles]
     return placed, OffsetRefinement(
@@ -356,7 +398,27 @@ def refine_offsets(
         iterations=iterations,
         converged=converged,
         edge_overlaps=tuple((names[j], names[k], n) for j, k, n in edges),
+        lateral_status=status,
     )
+
+
+def _lateral_status(
+    converged: bool, lateral: F64, cov: F64, determined: NDArray[np.bool_], params: RefineParams
+) -> str:
+    """``"applied"``, or why the lateral corrections are not (the stage readings are kept)."""
+    if not determined.any():
+        return "not determined"
+    if not converged:
+        return f"not converged after {params.max_iterations} steps"
+    std = np.sqrt(np.clip(np.diag(cov), 0.0, None)).reshape(lateral.shape)
+    bound = 4.0 * np.hypot(params.stage_std_mm, std)
+    worst = float(np.max(np.where(determined, np.abs(lateral) - bound, -np.inf)))
+    if worst > 0:
+        return (
+            f"rejected: a correction of {float(np.max(np.abs(lateral[determined]))):.2f} mm exceeds 4 sigma of the "
+            f"stage's stated accuracy ({params.stage_std_mm:g} mm), so the outline cue is not trusted"
+        )
+    return "applied"
 
 
 def _corrections(tiles: Sequence[TileMap], centres: F64, lateral: F64, height: F64, cov_l: F64,

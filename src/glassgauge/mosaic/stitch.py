@@ -53,6 +53,7 @@ __all__ = [
     "fit_panel_frame",
     "overlap_stats",
     "panel_grid",
+    "robust_front",
     "sample_tile",
     "stitch_tiles",
 ]
@@ -143,6 +144,46 @@ class TileMap:
         """Median pixel footprint on the panel, ``z / f_x`` over the measured pixels, mm."""
         z = self.front_mm[..., 2][self.valid]
         return float(np.median(z)) / self.intrinsics.fx if z.size else float("nan")
+
+
+def robust_front(front_mm: F64, valid: Mask, *, k: float = 4.0) -> F64:
+    """The front surface with its outliers moved along their rays onto the tile's robust plane.
+
+    A reconstruction's front points can be off by centimetres at a few pixels
+    (the rim of the glass, a depth hole); the stitcher reads the front height
+    to find where a panel point lies in the image, so such a pixel would move
+    the sample by a fraction of its error. A plane is fitted to the measured
+    front points with rejection beyond ``k`` robust standard deviations
+    (MAD), and the points farther than that from it are replaced by the
+    intersection of their ray with the plane; the thickness is untouched.
+
+    Parameters
+    ----------
+    front_mm : ndarray, shape (H, W, 3)
+        Front points in the camera frame, mm.
+    valid : ndarray of bool, shape (H, W)
+        Measured pixels.
+    k : float
+        Rejection threshold in robust standard deviations.
+    """
+    pts = front_mm[valid]
+    if len(pts) < 10:
+        return front_mm
+    inlier = np.ones(len(pts), dtype=bool)
+    for _ in range(4):
+        centre = np.median(pts[inlier], axis=0)
+        normal = fit_plane(pts[inlier], rejections=0)[0]
+        dist = (pts - centre) @ normal
+        sigma = 1.4826 * float(np.median(np.abs(dist[inlier] - np.median(dist[inlier])))) + 1e-6
+        inlier = np.abs(dist - np.median(dist[inlier])) <= k * sigma
+    out = front_mm.copy()
+    bad = np.zeros(valid.shape, dtype=bool)
+    bad[valid] = ~inlier
+    rays = front_mm[bad]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = (centre @ normal) / (rays @ normal)
+    out[bad] = rays * scale[:, None]
+    return out
 
 
 @dataclass(frozen=True)

@@ -100,7 +100,9 @@ def _refined_reading(spec: MosaicSpec, tile: MosaicTile, shift_mm: np.ndarray) -
     return [float(reading[0]), float(reading[1])]
 
 
-def _offset_note(c: TileCorrection) -> str:
+def _offset_note(c: TileCorrection, status: str) -> str:
+    if status not in ("applied", "not determined"):
+        return f"lateral offset {status}: kept at the stage reading"
     lost = [axis for axis, det in zip("ab", c.lateral_determined, strict=True) if not det]
     if not lost:
         return "lateral offset refined along a and b (outline seen in an overlap)"
@@ -131,13 +133,14 @@ def _offsets(result: MosaicResult) -> dict[str, object]:
                 "tilt_std_mrad": [_num(v) for v in c.tilt_std_mrad],
                 "height_applied": c.height_determined,
                 "footprint_mm": c.footprint_mm,
-                "note": _offset_note(c),
+                "note": _offset_note(c, ref.lateral_status),
             }
         )
     return {
         "offsets_refined": True,
         "offset_iterations": ref.iterations,
         "offset_converged": ref.converged,
+        "lateral_refinement": ref.lateral_status,
         "edge_overlaps": [{"tiles": [a, b], "edge_samples": n} for a, b, n in ref.edge_overlaps],
         "offsets": entries,
     }
