@@ -69,6 +69,10 @@ __all__ = ["OffsetRefinement", "RefineParams", "TileCorrection", "refine_offsets
 
 F64 = NDArray[np.float64]
 
+#: Closing radius of the outline, pixels: gaps the reconstruction left inside the glass (the board's code
+#: transitions, a glare spot) are fixed to the camera and would pull a tile towards an alias.
+_OUTLINE_PX = 4
+
 #: Length over which a tilt is expressed as a height change (keeps the normal equations well scaled), mm.
 _TILT_LENGTH_MM = 100.0
 
@@ -369,7 +373,7 @@ def refine_offsets(
     iterations = 0
     while iterations < params.max_iterations:
         iterations += 1
-        samples = [sample_tile(t, frame, grid) for t in placed]
+        samples = [sample_tile(t, frame, grid, outline_px=_OUTLINE_PX) for t in placed]
         heights, outlines, edges = _pairs(samples, grid, footprints, stride, params)
         dh, cov_h, det_h = _solve(len(tiles), 3, heights, np.repeat(limit, 3).reshape(-1, 3))
         dl, cov_l, det_l = _solve(len(tiles), 2, outlines, limit)

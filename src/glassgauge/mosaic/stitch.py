@@ -51,6 +51,7 @@ __all__ = [
     "TileSample",
     "combine_tiles",
     "fit_panel_frame",
+    "outline_mask",
     "overlap_stats",
     "panel_grid",
     "robust_front",
@@ -296,13 +297,31 @@ def _bilinear(image: F64, support: F64, uv: F64) -> tuple[F64, F64]:
     return out.reshape(uv.shape[:-1]), weight.reshape(uv.shape[:-1])
 
 
-def sample_tile(tile: TileMap, frame: PanelFrame, grid: PanelGrid) -> TileSample:
+def outline_mask(valid: Mask, radius_px: int) -> Mask:
+    """The region a tile measured without its interior gaps: closed by a disk of ``radius_px``, holes filled.
+
+    Lines and spots the reconstruction rejected inside the glass (code
+    transitions of the board, glare) are fixed to the camera, not to the
+    panel; the outline keeps only the edges of the glass and of the view.
+    """
+    if radius_px <= 0:
+        return valid
+    yy, xx = np.mgrid[-radius_px : radius_px + 1, -radius_px : radius_px + 1]
+    disk = xx**2 + yy**2 <= radius_px**2
+    padded = np.pad(valid, radius_px + 1)
+    inner = (slice(radius_px + 1, -radius_px - 1),) * 2
+    closed = ndimage.binary_closing(padded, structure=disk)[inner]
+    return np.asarray(ndimage.binary_fill_holes(closed | valid), dtype=bool)
+
+
+def sample_tile(tile: TileMap, frame: PanelFrame, grid: PanelGrid, *, outline_px: int = 0) -> TileSample:
     """Sample one tile's maps on the panel grid (module docstring).
 
     The front point of each grid sample is found in two steps: the plane point
     is projected into the image, the tile's own front height there is read,
     and the point at that height is projected again (the parallax of a
-    non-flat front).
+    non-flat front). ``support`` is sampled from :func:`outline_mask` of the
+    measured pixels with ``outline_px`` (0: the measured pixels themselves).
     """
     a, b = grid.coordinates()
     support = tile.valid.astype(np.float64)
@@ -316,6 +335,9 @@ def sample_tile(tile: TileMap, frame: PanelFrame, grid: PanelGrid) -> TileSample
     thickness, weight = _bilinear(np.nan_to_num(tile.thickness_mm), support, uv)
     sigma, _ = _bilinear(np.nan_to_num(tile.uncertainty_mm), support, uv)
     valid = weight > _FULL_SUPPORT
+    if outline_px > 0:
+        outline = outline_mask(tile.valid, outline_px).astype(np.float64)
+        _, weight = _bilinear(outline, outline, uv)
     truth = None
     if tile.truth_mm is not None:
         truth_support = np.isfinite(tile.truth_mm).astype(np.float64)
