@@ -85,6 +85,10 @@ def _overlaps(panel: PanelMap) -> list[dict[str, object]]:
             "p_value": _num(o.p_value),
             "mean_difference_mm": _num(o.mean_difference_mm),
             "mean_difference_std_mm": _num(o.mean_difference_std_mm),
+            # The chi-square tests the points; a tile-wise offset shows first in the mean, in standard errors.
+            "mean_difference_se": _num(o.mean_difference_mm / o.mean_difference_std_mm)
+            if o.mean_difference_std_mm > 0
+            else None,
             "consistent": o.consistent,
         }
         for o in panel.overlaps

@@ -270,7 +270,7 @@ def _headline(summary: Mapping[str, object], unmeasured: tuple[int, float]) -> s
         ("min / max", f"{_fmt(summary.get('thickness_min_mm'))} / {_fmt(summary.get('thickness_max_mm'))} mm"),
         ("median uncertainty of a sample (1 sigma)", f"{_fmt(summary.get('uncertainty_median_mm'))} mm"),
         ("overlaps consistent", _fmt(summary.get("overlaps_consistent"))),
-        ("stage offsets refined from the data", _fmt(summary.get("offsets_refined"))),
+        ("stage offsets refined from the data", _refined_line(summary)),
     ]
     if "tolerance_mm" in summary:
         band = f"{_fmt(summary.get('nominal_mm'))} ± {_fmt(summary.get('tolerance_mm'))} mm"
@@ -284,8 +284,22 @@ def _headline(summary: Mapping[str, object], unmeasured: tuple[int, float]) -> s
     )
 
 
+def _refined_line(summary: Mapping[str, object]) -> str:
+    if not summary.get("offsets_refined"):
+        return "no (stage readings as given)"
+    return f"normal offset and tilt: yes; lateral: {html.escape(str(summary.get('lateral_refinement', '')))}"
+
+
 def _num_or(value: object, default: float = float("nan")) -> float:
     return float(value) if isinstance(value, int | float) and not isinstance(value, bool) else default
+
+
+def _overlap_flag(o: Mapping[str, object]) -> str:
+    flag = "consistent" if o.get("consistent") else "INCONSISTENT (p < 0.001)"
+    se = o.get("mean_difference_se")
+    if isinstance(se, int | float) and abs(se) > 4.0:
+        flag += f"; the mean differs by {abs(se):.1f} standard errors (a tile-wise offset)"
+    return flag
 
 
 def _overlap_table(summary: Mapping[str, object]) -> str:
@@ -295,7 +309,7 @@ def _overlap_table(summary: Mapping[str, object]) -> str:
             html.escape(" / ".join(str(t) for t in _list(o.get("tiles")))), _fmt(o.get("n_points")),
             _fmt(o.get("chi2_reduced"), 3), _fmt(o.get("p_value"), 3),
             _pm(o.get("mean_difference_mm"), o.get("mean_difference_std_mm"), 4),
-            "consistent" if o.get("consistent") else "INCONSISTENT (p < 0.001)",
+            _overlap_flag(o),
         ])
         bad.append(not o.get("consistent"))
     if not rows:
