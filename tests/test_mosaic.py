@@ -193,3 +193,24 @@ def test_simulated_tiles_record_a_measured_front_distance():
     assert 650.0 < exact < 680.0
     noisy = _with_front_distance(capture, 0.5, np.random.default_rng(1)).metadata
     assert abs(noisy["front_distance_mm"] - exact) < 3.0 and noisy["front_distance_std_mm"] == 0.5
+
+
+@pytest.mark.parametrize("as_folder", [True, False])
+def test_cli_measure_on_a_mosaic_with_missing_tiles_exits_2(tmp_path, as_folder):
+    session = tmp_path / "session"
+    session.mkdir()
+    data = {
+        "format": "glassgauge-mosaic",
+        "version": 1,
+        "tiles": [{"capture": "a", "offset_mm": [0, 0]}, {"capture": "b", "offset_mm": [600, 0]}],
+    }
+    (session / "mosaic.json").write_text(json.dumps(data))
+    target = session if as_folder else session / "mosaic.json"
+    out = subprocess.run(
+        [sys.executable, "-m", "glassgauge", "measure", str(target), "--out", str(tmp_path / "o"), "--quiet"],
+        capture_output=True, text=True,
+    )
+    # The mosaic path was taken (the tile capture is named), not the capture reader on the folder.
+    assert out.returncode == 2, out.stderr
+    assert str(session / "a") in out.stderr and "Traceback" not in out.stderr
+    assert not (tmp_path / "o").exists()
