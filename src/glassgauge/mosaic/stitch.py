@@ -32,7 +32,7 @@ tile-wise systematic error (drift, a wrong offset) shows as a larger one.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -51,8 +51,10 @@ __all__ = [
     "TileSample",
     "combine_tiles",
     "fit_panel_frame",
+    "outline_mask",
     "overlap_stats",
     "panel_grid",
+    "robust_front",
     "sample_tile",
     "stitch_tiles",
 ]
@@ -94,6 +96,9 @@ class TileMap:
     displacement_mm: F64
     truth_mm: F64 | None = None
     name: str = ""
+    rotation: F64 = field(default_factory=lambda: np.eye(3))
+    pivot_mm: F64 = field(default_factory=lambda: np.zeros(3))
+    correction_mm: F64 = field(default_factory=lambda: np.zeros(3))
 
     def __post_init__(self) -> None:
         hw = (self.intrinsics.height, self.intrinsics.width)
@@ -107,15 +112,79 @@ class TileMap:
                 raise GlassgaugeError(f"TileMap {self.name!r}.{label}: expected shape {shape}, got {np.shape(arr)}")
         if self.truth_mm is not None and np.shape(self.truth_mm) != hw:
             raise GlassgaugeError(f"TileMap {self.name!r}.truth_mm: expected shape {hw}, got {np.shape(self.truth_mm)}")
-        if np.shape(self.displacement_mm) != (3,) or not np.all(np.isfinite(self.displacement_mm)):
-            raise GlassgaugeError(f"TileMap {self.name!r}.displacement_mm: expected 3 finite numbers")
+        for label, vec in (("displacement_mm", self.displacement_mm), ("pivot_mm", self.pivot_mm),
+                           ("correction_mm", self.correction_mm)):
+            if np.shape(vec) != (3,) or not np.all(np.isfinite(vec)):
+                raise GlassgaugeError(f"TileMap {self.name!r}.{label}: expected 3 finite numbers")
+        rot = np.asarray(self.rotation, dtype=np.float64)
+        if rot.shape != (3, 3) or not np.allclose(rot @ rot.T, np.eye(3), atol=1e-9):
+            raise GlassgaugeError(f"TileMap {self.name!r}.rotation: expected a 3 x 3 rotation matrix")
         usable = self.valid & np.isfinite(self.thickness_mm) & (self.uncertainty_mm > 0)
         usable &= np.all(np.isfinite(self.front_mm), axis=-1)
         object.__setattr__(self, "valid", usable)
 
+    def to_stage(self, p_mm: F64) -> F64:
+        """Camera-frame points of this tile moved to the stage origin, ``x = c + R (p - d - o) + o``.
+
+        ``d`` is the stage displacement, ``R`` and ``c`` the refinement's
+        rotation about the pivot ``o`` and translation (identity and zero
+        when the stage readings are used as given).
+        """
+        return self.pivot_mm + (p_mm - self.displacement_mm - self.pivot_mm) @ self.rotation.T + self.correction_mm
+
+    def to_camera(self, x_mm: F64) -> F64:
+        """Inverse of :meth:`to_stage`: ``p = R^T (x - c - o) + o + d``."""
+        return self.pivot_mm + (x_mm - self.correction_mm - self.pivot_mm) @ self.rotation + self.displacement_mm
+
     def panel_points(self) -> F64:
         """Front points of the measured pixels moved back to the stage origin, shape (N, 3)."""
-        return self.front_mm[self.valid] - self.displacement_mm
+        return self.to_stage(self.front_mm[self.valid])
+
+    @property
+    def footprint_mm(self) -> float:
+        """Median pixel footprint on the panel, ``z / f_x`` over the measured pixels, mm."""
+        z = self.front_mm[..., 2][self.valid]
+        return float(np.median(z)) / self.intrinsics.fx if z.size else float("nan")
+
+
+def robust_front(front_mm: F64, valid: Mask, *, k: float = 4.0) -> F64:
+    """The front surface with its outliers moved along their rays onto the tile's robust plane.
+
+    A reconstruction's front points can be off by centimetres at a few pixels
+    (the rim of the glass, a depth hole); the stitcher reads the front height
+    to find where a panel point lies in the image, so such a pixel would move
+    the sample by a fraction of its error. A plane is fitted to the measured
+    front points with rejection beyond ``k`` robust standard deviations
+    (MAD), and the points farther than that from it are replaced by the
+    intersection of their ray with the plane; the thickness is untouched.
+
+    Parameters
+    ----------
+    front_mm : ndarray, shape (H, W, 3)
+        Front points in the camera frame, mm.
+    valid : ndarray of bool, shape (H, W)
+        Measured pixels.
+    k : float
+        Rejection threshold in robust standard deviations.
+    """
+    pts = front_mm[valid]
+    if len(pts) < 10:
+        return front_mm
+    inlier = np.ones(len(pts), dtype=bool)
+    for _ in range(4):
+        centre = np.median(pts[inlier], axis=0)
+        normal = fit_plane(pts[inlier], rejections=0)[0]
+        dist = (pts - centre) @ normal
+        sigma = 1.4826 * float(np.median(np.abs(dist[inlier] - np.median(dist[inlier])))) + 1e-6
+        inlier = np.abs(dist - np.median(dist[inlier])) <= k * sigma
+    out = front_mm.copy()
+    bad = np.zeros(valid.shape, dtype=bool)
+    bad[valid] = ~inlier
+    rays = front_mm[bad]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = (centre @ normal) / (rays @ normal)
+    out[bad] = rays * scale[:, None]
+    return out
 
 
 @dataclass(frozen=True)
@@ -188,11 +257,11 @@ class PanelGrid:
         return np.meshgrid(a, b)
 
 
-def panel_grid(frame: PanelFrame, tiles: Sequence[TileMap], spacing_mm: float) -> PanelGrid:
-    """The smallest grid at ``spacing_mm`` that covers every tile's measured pixels."""
+def panel_grid(frame: PanelFrame, tiles: Sequence[TileMap], spacing_mm: float, margin_mm: float = 0.0) -> PanelGrid:
+    """The smallest grid at ``spacing_mm`` that covers every tile's measured pixels and ``margin_mm`` around them."""
     ab = np.concatenate([frame.to_panel(t.panel_points()) for t in tiles])
-    lo = np.floor(ab.min(axis=0) / spacing_mm) * spacing_mm
-    hi = np.ceil(ab.max(axis=0) / spacing_mm) * spacing_mm
+    lo = np.floor((ab.min(axis=0) - margin_mm) / spacing_mm) * spacing_mm
+    hi = np.ceil((ab.max(axis=0) + margin_mm) / spacing_mm) * spacing_mm
     cols, rows = (np.round((hi - lo) / spacing_mm).astype(int) + 1).tolist()
     if rows * cols > 50_000_000:
         raise GlassgaugeError(f"panel grid: {rows} x {cols} samples at {spacing_mm} mm; choose a larger grid_mm")
@@ -201,13 +270,21 @@ def panel_grid(frame: PanelFrame, tiles: Sequence[TileMap], spacing_mm: float) -
 
 @dataclass(frozen=True, eq=False)
 class TileSample:
-    """One tile sampled on the panel grid; NaN and ``valid`` False where it has no measurement."""
+    """One tile sampled on the panel grid; NaN and ``valid`` False where it has no measurement.
+
+    ``height_mm`` is the tile's front surface above the panel plane and
+    ``support`` the bilinear weight of its measured pixels (1 inside, falling
+    to 0 across the edge of what it measured: the outline the refinement of
+    the offsets aligns).
+    """
 
     thickness_mm: F64
     uncertainty_mm: F64
     valid: Mask
     truth_mm: F64 | None
     name: str
+    height_mm: F64
+    support: F64
 
 
 def _bilinear(image: F64, support: F64, uv: F64) -> tuple[F64, F64]:
@@ -220,26 +297,47 @@ def _bilinear(image: F64, support: F64, uv: F64) -> tuple[F64, F64]:
     return out.reshape(uv.shape[:-1]), weight.reshape(uv.shape[:-1])
 
 
-def sample_tile(tile: TileMap, frame: PanelFrame, grid: PanelGrid) -> TileSample:
+def outline_mask(valid: Mask, radius_px: int) -> Mask:
+    """The region a tile measured without its interior gaps: closed by a disk of ``radius_px``, holes filled.
+
+    Lines and spots the reconstruction rejected inside the glass (code
+    transitions of the board, glare) are fixed to the camera, not to the
+    panel; the outline keeps only the edges of the glass and of the view.
+    """
+    if radius_px <= 0:
+        return valid
+    yy, xx = np.mgrid[-radius_px : radius_px + 1, -radius_px : radius_px + 1]
+    disk = xx**2 + yy**2 <= radius_px**2
+    padded = np.pad(valid, radius_px + 1)
+    inner = (slice(radius_px + 1, -radius_px - 1),) * 2
+    closed = ndimage.binary_closing(padded, structure=disk)[inner]
+    return np.asarray(ndimage.binary_fill_holes(closed | valid), dtype=bool)
+
+
+def sample_tile(tile: TileMap, frame: PanelFrame, grid: PanelGrid, *, outline_px: int = 0) -> TileSample:
     """Sample one tile's maps on the panel grid (module docstring).
 
     The front point of each grid sample is found in two steps: the plane point
     is projected into the image, the tile's own front height there is read,
     and the point at that height is projected again (the parallax of a
-    non-flat front).
+    non-flat front). ``support`` is sampled from :func:`outline_mask` of the
+    measured pixels with ``outline_px`` (0: the measured pixels themselves).
     """
     a, b = grid.coordinates()
     support = tile.valid.astype(np.float64)
-    height_img = np.where(tile.valid, frame.height(tile.front_mm - tile.displacement_mm), 0.0)
+    height_img = np.where(tile.valid, frame.height(tile.to_stage(tile.front_mm)), 0.0)
     h: F64 = np.zeros_like(a)
     for _ in range(2):
-        uv = project_points(frame.to_space(a, b, h) + tile.displacement_mm, tile.intrinsics)
+        uv = project_points(tile.to_camera(frame.to_space(a, b, h)), tile.intrinsics)
         uv = np.where(np.isfinite(uv), uv, -10.0)
         h_new, weight = _bilinear(height_img, support, uv)
         h = np.where(weight > 0, h_new, h)
     thickness, weight = _bilinear(np.nan_to_num(tile.thickness_mm), support, uv)
     sigma, _ = _bilinear(np.nan_to_num(tile.uncertainty_mm), support, uv)
     valid = weight > _FULL_SUPPORT
+    if outline_px > 0:
+        outline = outline_mask(tile.valid, outline_px).astype(np.float64)
+        _, weight = _bilinear(outline, outline, uv)
     truth = None
     if tile.truth_mm is not None:
         truth_support = np.isfinite(tile.truth_mm).astype(np.float64)
@@ -252,6 +350,8 @@ def sample_tile(tile: TileMap, frame: PanelFrame, grid: PanelGrid) -> TileSample
         valid=valid,
         truth_mm=truth,
         name=tile.name,
+        height_mm=np.where(valid, h, nan),
+        support=weight,
     )
 
 
@@ -328,7 +428,8 @@ class PanelMap:
     """The stitched panel: maps on a :class:`PanelGrid` in the :class:`PanelFrame`.
 
     ``tile_count`` is the number of tiles that measured each sample; ``truth_mm``
-    the ground truth resampled the same way (None when any tile lacks it).
+    the ground truth resampled the same way (None when any tile lacks it);
+    ``tile_valid`` (shape ``(K, rows, cols)``) where each tile measured.
     """
 
     thickness_mm: F64
@@ -340,6 +441,7 @@ class PanelMap:
     truth_mm: F64 | None
     tile_names: tuple[str, ...]
     tile_coverage: F64
+    tile_valid: NDArray[np.bool_] | None = None
 
     @property
     def valid(self) -> Mask:
@@ -412,4 +514,5 @@ def stitch_tiles(
         truth_mm=_combine_truth(samples),
         tile_names=tuple(t.name for t in tiles),
         tile_coverage=coverage,
+        tile_valid=np.stack([s.valid for s in samples]),
     )
