@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy import ndimage
 
 from glassgauge.errors import GlassgaugeError
@@ -125,35 +126,95 @@ class DistanceCue(PositionCue):
         return FrontConstraints(mode_mask=mask, mode_target_mm=self.distance_mm, mode_std_mm=1e-3)
 
 
+def _centre_ratio(s: F64, ring: Mask, centre_rc: tuple[float, float], max_change: float = 0.005) -> float:
+    """``s(centre) / mean(s)`` over one marker's ring, ``s`` fitted by a quadratic in the pixel coordinates.
+
+    A marker hides the front surface under it; the ring's mean front range is
+    not the range at the marker on a tilted or curved surface (on a lens of
+    radius R the ring's mean lies about ``<rho^2> / 2R`` away: about 1 mm for a
+    20 mm ring at R = 150 mm), so the front is carried to the marker's centre.
+    Only where the ring surrounds the marker (no gap of directions over 90
+    degrees) and at least 12 pixels hold the fit; a carried range more than
+    ``max_change`` (relative) from the ring's mean is an extrapolation, not a
+    surface, and the ring's mean is kept (ratio 1).
+    """
+    rows, cols = np.nonzero(ring & np.isfinite(s))
+    if rows.size < 12:
+        return 1.0
+    v, u = rows - centre_rc[0], cols - centre_rc[1]
+    angles = np.sort(np.arctan2(v, u))
+    gaps = np.diff(np.concatenate([angles, angles[:1] + 2.0 * np.pi]))
+    if float(gaps.max()) > 0.5 * np.pi:
+        return 1.0
+    design = np.stack([np.ones_like(u, dtype=np.float64), u, v, u * u, u * v, v * v], axis=1).astype(np.float64)
+    values = s[rows, cols]
+    coef, *_ = np.linalg.lstsq(design, values, rcond=None)
+    ratio = float(coef[0] / np.mean(values))
+    return ratio if abs(ratio - 1.0) <= max_change else 1.0
+
+
 @dataclass(frozen=True)
 class MarkerCue(PositionCue):
-    """Front-surface markers: the mean front range on the ring beside them is their mean depth."""
+    """Front-surface markers: the front surface carried to each marker's centre is the marker's depth.
+
+    Attributes
+    ----------
+    ring_id : ndarray of int, shape (H, W)
+        ``k`` on the object pixels beside marker ``k`` (1-based), 0 elsewhere.
+    centre_rc : tuple of (float, float)
+        Each marker's centroid, pixels ``(row, col)``.
+    range_mm : tuple of float
+        Each marker's range: the median path of its core, mm.
+    """
 
     source: PositionSource = "markers"
-    ring: Mask = field(default_factory=lambda: np.zeros((0, 0), bool))
-    target_mm: F64 = field(default_factory=lambda: np.zeros((0, 0)))
+    ring_id: NDArray[np.int64] = field(default_factory=lambda: np.zeros((0, 0), np.int64))
+    centre_rc: tuple[tuple[float, float], ...] = ()
+    range_mm: tuple[float, ...] = ()
 
     @property
     def external(self) -> bool:
         return True
 
-    def _target(self, mask: Mask) -> tuple[Mask, float]:
-        sel = self.ring & mask & np.isfinite(self.target_mm)
-        return sel, float(np.mean(self.target_mm[sel])) if sel.any() else float("nan")
+    def _targets(self, shape_s: F64, mask: Mask) -> tuple[Mask, F64]:
+        """Ring pixels in ``mask`` and their target ranges, given the front's shape ``shape_s`` (any scale)."""
+        target = np.full(mask.shape, np.nan)
+        for k, (centre, rng) in enumerate(zip(self.centre_rc, self.range_mm, strict=True), start=1):
+            ring = (self.ring_id == k) & mask & np.isfinite(shape_s)
+            if not ring.any():
+                continue
+            # The ring's pixels keep their shape relative to the centre: target_i = range * s_i / s(centre).
+            ratio = _centre_ratio(shape_s, ring, centre)
+            target[ring] = rng * shape_s[ring] / (ratio * float(np.mean(shape_s[ring])))
+        sel = np.isfinite(target)
+        return sel, target
 
     def scale(self, s_hat: F64, mask: Mask, nominal_mm: float) -> F64:
-        sel, _ = self._target(mask)
-        return _component_scale(s_hat, mask, np.log(np.where(sel, self.target_mm, 1.0)), sel)
+        sel, target = self._targets(s_hat, mask)
+        return _component_scale(s_hat, mask, np.log(np.where(sel, target, 1.0)), sel)
 
     def start(self, mask: Mask) -> tuple[float | None, F64 | None]:
-        _, target = self._target(mask)
-        return (target if np.isfinite(target) else None), None
+        return (float(np.median(self.range_mm)) if self.range_mm else None), None
 
     def constraints(self, s: F64 | None, mask: Mask, params: SolverParams) -> FrontConstraints:
-        sel, target = self._target(mask)
+        if s is None:
+            # Before any front exists: the ring's mean is the marker's range (first order).
+            sel = (self.ring_id > 0) & mask
+            if not sel.any():
+                return FrontConstraints()
+            lookup = np.asarray((np.nan, *self.range_mm), dtype=np.float64)
+            return FrontConstraints(
+                mode_mask=sel, mode_target_mm=float(np.mean(lookup[self.ring_id[sel]])), mode_std_mm=1e-3
+            )
+        sel, target = self._targets(s, mask)
         if not sel.any():
             return FrontConstraints()
-        return FrontConstraints(mode_mask=sel, mode_target_mm=target, mode_std_mm=1e-3)
+        return FrontConstraints(mode_mask=sel, mode_target_mm=float(np.mean(target[sel])), mode_std_mm=1e-3)
+
+    @property
+    def touch_pass(self) -> bool:
+        # A second pass carries the ring's front to the markers' centres (curved or tilted fronts).
+        return True
 
 
 @dataclass(frozen=True)
@@ -213,35 +274,72 @@ def _mount_cue(lp: LightPaths, mask: Mask, params: SolverParams) -> MountCue:
     return MountCue(std_mm=float(std), normal=normal, d_mm=d_mm, s_target_mm=s_target, rim=rim if rim.any() else mask)
 
 
+def _marker_range(
+    path_mm: F64, sigma_mm: F64, rows: NDArray[np.intp], cols: NDArray[np.intp], centre_rc: tuple[float, float]
+) -> tuple[float, float] | None:
+    """A marker's range at its centre and its standard uncertainty, from its pixels' paths, mm.
+
+    A pixel that the marker covers only in part mixes in the farther return
+    through the glass, and a mixed return only lengthens the path. A plane in
+    the pixel coordinates is fitted to the marker's pixels with the long ones
+    dropped (more than ``max(3 sigma, 0.5 mm)`` above the fit, starting from
+    the nearer half) and read at the centre; its uncertainty is the fit's
+    standard error at the centre. None: fewer than 3 finite pixels.
+    """
+    ok = np.isfinite(path_mm)
+    if int(ok.sum()) < 3:
+        return None
+    values, v, u = path_mm[ok], rows[ok] - centre_rc[0], cols[ok] - centre_rc[1]
+    sig = np.where(np.isfinite(sigma_mm[ok]), sigma_mm[ok], 0.0)
+    tol = max(3.0 * float(np.median(sig)), 0.5)
+    design = np.stack([np.ones_like(values), u, v], axis=1).astype(np.float64)
+    keep = values <= np.median(values)
+    for _ in range(6):
+        if int(keep.sum()) < 3:
+            # Too few unmixed pixels for a plane: the mean of the nearest ones.
+            near = values <= values.min() + tol
+            return float(np.mean(values[near])), float(np.median(sig)) + float(np.ptp(values[near])) / np.sqrt(12.0)
+        coef, *_ = np.linalg.lstsq(design[keep], values[keep], rcond=None)
+        new = values - design @ coef <= tol
+        if np.array_equal(new, keep):
+            break
+        keep = new
+    resid = values[keep] - design[keep] @ coef
+    dof = max(int(keep.sum()) - 3, 1)
+    scale = max(float(np.sqrt(resid @ resid / dof)), float(np.median(sig)))
+    return float(coef[0]), scale / np.sqrt(float(keep.sum()))
+
+
 def _marker_cue(lp: LightPaths, mask: Mask, params: SolverParams) -> MarkerCue:
     if lp.markers is None or not lp.markers.any():
         raise GlassgaugeError("position_cue='markers': the light paths have no front-surface marker pixels")
     labels, n_blobs = ndimage.label(lp.markers)
-    ring = np.zeros(mask.shape, bool)
-    target = np.full(mask.shape, np.nan)
-    var_sum, n_used = 0.0, 0
+    ring_id = np.zeros(mask.shape, np.int64)
+    centres: list[tuple[float, float]] = []
+    ranges_mm: list[float] = []
+    var_sum = 0.0
     for k in range(1, n_blobs + 1):
         blob = labels == k
-        # Edge pixels mix in the farther return through the glass: the core is the sticker.
-        core = ndimage.binary_erosion(blob, structure=np.ones((3, 3), bool))
-        ranges = lp.path_mm[core if core.any() else blob]
-        ranges = ranges[np.isfinite(ranges)]
-        if ranges.size == 0:
+        rows, cols = np.nonzero(blob)
+        centre = (float(rows.mean()), float(cols.mean()))
+        estimate = _marker_range(lp.path_mm[blob], lp.sigma_path_mm[blob], rows, cols, centre)
+        if estimate is None:
             continue
         # Past the margins the cleaning drops around the marker (mixed edge, holes), then rim_px of object.
         reach = params.rim_px + params.edge_margin_px + params.hole_margin_px + 2
-        near = ndimage.binary_dilation(blob, iterations=reach) & mask & ~ring
+        near = ndimage.binary_dilation(blob, iterations=reach) & mask & (ring_id == 0)
         if not near.any():
             continue
-        ring |= near
-        target[near] = float(np.median(ranges))
-        sig = lp.sigma_path_mm[blob]
-        var_sum += float(np.mean(np.where(np.isfinite(sig), sig, 0.0) ** 2)) / ranges.size
-        n_used += 1
+        ring_id[near] = len(ranges_mm) + 1
+        centres.append(centre)
+        ranges_mm.append(estimate[0])
+        var_sum += estimate[1] ** 2
+    n_used = len(ranges_mm)
     if n_used == 0:
         raise GlassgaugeError("position_cue='markers': no marker lies beside a measured pixel of the object")
-    std = np.sqrt(var_sum / n_used**2 + params.marker_floor_mm**2 / n_used)
-    return MarkerCue(std_mm=float(std), ring=ring, target_mm=target)
+    # The floor (sticker thickness, a mixed cluster) is common to all markers: it does not average down.
+    std = np.sqrt(var_sum / n_used**2 + params.marker_floor_mm**2)
+    return MarkerCue(std_mm=float(std), ring_id=ring_id, centre_rc=tuple(centres), range_mm=tuple(ranges_mm))
 
 
 def choose_cue(lp: LightPaths, mask: Mask, params: SolverParams) -> PositionCue:
