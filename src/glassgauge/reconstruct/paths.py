@@ -23,12 +23,19 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy import ndimage
 
+from glassgauge.capture import CaptureSet, swapped_conditions_hint
 from glassgauge.errors import GlassgaugeError
+from glassgauge.patterns import BoardCalibration, BoardDecode
+from glassgauge.reconstruct.board_calibration import CalibratedBoards, calibrate_board_positions
+from glassgauge.reconstruct.depth import depth_stack_to_path
+from glassgauge.reconstruct.object_region import RegionParams, object_region
 from glassgauge.reconstruct.opaque import detect_markers, detect_mount
 
 __all__ = [
     "LightPaths",
+    "RegionParams",
     "compute_light_paths",
     "detect_markers",
     "detect_mount",
@@ -392,10 +399,8 @@ def compute_light_paths(
     )
 
 
-def _plane_departure(calib: Any, rays: F64, sigma_px: float) -> F64 | None:
+def _plane_departure(calib: BoardCalibration, rays: F64, sigma_px: float) -> F64 | None:
     """Smoothed path departure of a reference from its calibrated plane, (H, W) mm (0 where unknown); None if off."""
-    from scipy import ndimage
-
     res = calib.plane_residual_mm
     if sigma_px <= 0 or res is None:
         return None
@@ -408,24 +413,53 @@ def _plane_departure(calib: Any, rays: F64, sigma_px: float) -> F64 | None:
         return np.where(den > 1e-3, num / den, 0.0)
 
 
+def _default_object_mask(
+    boards: CalibratedBoards, d1: F64, s1: F64, measured1: F64, sigma1: F64, region: RegionParams
+) -> tuple[Mask, int]:
+    """The object pixels of :func:`object_region` from the position-1 data."""
+    rays = boards.rays
+    excess = d1 - np.einsum("...i,...i->...", boards.board_mm[0], rays)
+    sig = np.where(np.isfinite(s1), s1, np.inf)
+    usable = np.logical_and.reduce(boards.decoded) & np.isfinite(excess) & np.isfinite(sig)
+    direct = measured1 - boards.reference_path_mm[0]
+    direct_sigma = np.hypot(sigma1, boards.reference_sigma_mm[0])
+    return object_region(excess, sig, usable, direct, direct_sigma, region)
+
+
+def _check_rejected(capture: CaptureSet, rejected: int, found: bool) -> None:
+    """Refuse a capture whose excess-path regions are no object (the capture-level hint as a second line)."""
+    if not rejected:
+        return
+    why = (
+        f"light paths: {rejected} region(s) show an excess path E = D - B1.V1 that the same pixels' direct "
+        "excess D_obj - D_ref does not confirm (glass reads farther than the bare board, by about E)"
+    )
+    hint = swapped_conditions_hint(capture)
+    if hint is not None:
+        raise GlassgaugeError(f"{hint}; {why}")
+    if not found:
+        raise GlassgaugeError(f"{why}: no object found; are the reference and object recordings swapped?")
+
+
 def light_paths_from_capture(
-    capture: Any,
+    capture: CaptureSet,
     *,
     object_path_mm: ArrayLike | None = None,
     object_sigma_mm: ArrayLike | None = None,
     object_mask: ArrayLike | None = None,
     mount_mask: ArrayLike | None = None,
     min_excess_mm: float = 1.0,
-    object_decoded: Sequence[Any] | None = None,
+    object_decoded: Sequence[BoardDecode] | None = None,
     reference_residual_sigma_px: float = 0.0,
+    region: RegionParams | None = None,
 ) -> LightPaths:
     """Light paths of a :class:`glassgauge.capture.CaptureSet`.
 
-    Each board position is calibrated from its reference condition (board
-    plane from its own depth, decoded coordinates to 3-D points with
-    ``patterns.calibrate_board``); the object condition's decoded coordinates
-    map through the same calibration to ``B_k``. ``D`` is the averaged
-    object-condition depth of position 1, converted to path length.
+    Each board position is calibrated from its reference condition
+    (:func:`glassgauge.reconstruct.board_calibration.calibrate_board_positions`);
+    the object condition's decoded coordinates map through the same
+    calibration to ``B_k``. ``D`` is the averaged object-condition depth of
+    position 1, converted to path length.
 
     Parameters
     ----------
@@ -435,16 +469,18 @@ def light_paths_from_capture(
         A prepared (e.g. hole-patched) object path-length map of position 1
         and its uncertainty, replacing the averaged frames.
     object_mask : array_like of bool, shape (H, W), optional
-        Pixels to reconstruct; default: where the object condition decodes at
-        every position and the excess path ``D - B1.V1`` exceeds
-        ``max(min_excess_mm, 5 sigma_D)`` (the bare board has none).
+        Pixels to reconstruct; default: the pixels that decode at every
+        position inside the regions of significant excess path
+        ``E = D - B1.V1`` confirmed by the direct excess ``D_obj - D_ref``
+        (:func:`glassgauge.reconstruct.object_region.object_region`).
     mount_mask : array_like of bool, shape (H, W), optional
         Opaque mount pixels; by default, when ``capture.metadata["mount"]``
         declares a mount (``kind`` other than ``"none"``: its front face lies
         in the plane through the object's front vertex), found by
         :func:`detect_mount` from the position-1 depth, else None.
     min_excess_mm : float
-        Smallest excess path that marks a pixel as seen through the object, mm.
+        Per-pixel excess path that marks a pixel as seen through the object
+        on its own, mm (``RegionParams.strong_mm``; ignored when ``region`` is given).
     object_decoded : sequence of BoardDecode, optional
         The object condition's decoded board coordinates, one per position
         (``patterns.decode_board``), when the caller has them already; decoded
@@ -456,78 +492,58 @@ def light_paths_from_capture(
         path error common to both recordings (a sensor offset, an
         amplitude-related offset varying over the board) then cancels, while
         ``B1`` lies on that same plane (docs/sensor-errors.md). 0: off.
+    region : RegionParams, optional
+        Thresholds of the default object region.
 
     Returns
     -------
     LightPaths
-    """
-    from glassgauge.camera import pixel_rays
-    from glassgauge.patterns import board_points, calibrate_board, decode_board
-    from glassgauge.reconstruct.depth import depth_stack_to_path
+        ``extra["object_regions_rejected"]``: candidate regions of excess
+        path that the direct excess did not confirm (0 with ``object_mask``).
 
-    positions = list(getattr(capture, "positions", []))
-    if len(positions) < 2:
-        raise GlassgaugeError(
-            f"capture.positions: expected at least 2 board positions, got {len(positions)}"
-        )
-    if object_decoded is not None and len(object_decoded) != len(positions):
-        raise GlassgaugeError(
-            f"object_decoded: expected one decode per position ({len(positions)}), got {len(object_decoded)}"
-        )
+    Raises
+    ------
+    GlassgaugeError
+        On fewer than two positions, or when no pixel is left (the message
+        says when candidate regions were rejected as no object).
+    """
+    if region is None:
+        region = RegionParams(strong_mm=min_excess_mm)
+    boards = calibrate_board_positions(capture, object_decoded)
     sensor = capture.sensor
-    rays = pixel_rays(sensor.intrinsics)
-    boards, sig_boards, decoded = [], [], []
-    floor2 = []
-    d1 = s1 = None
-    common: F64 | None = None
-    for k, pos in enumerate(positions):
-        ref_path, _, _ = depth_stack_to_path(pos.reference.depth_mm, sensor)
-        calib = calibrate_board(ref_path, rays, decode_board(pos.reference.ir, capture.board))
-        obj_dec = decode_board(pos.object.ir, capture.board) if object_decoded is None else object_decoded[k]
-        pts = np.asarray(board_points(calib, obj_dec), dtype=np.float64)
-        ok = np.isfinite(pts).all(axis=-1)
-        boards.append(pts)
-        sx = np.asarray(obj_dec.sigma_x_mm, dtype=np.float64)
-        sy = np.asarray(obj_dec.sigma_y_mm, dtype=np.float64)
-        # Per-coordinate in-plane sigma, in camera mm (calibration scale).
-        sig_boards.append(calib.scale * np.sqrt(0.5 * (sx * sx + sy * sy)))
-        decoded.append(ok)
-        if np.isfinite(calib.map_rms_mm) and calib.n_points > 0:
-            # The fitted in-plane map is common to all pixels: its error does not average down.
-            floor2.append(float(calib.map_rms_mm) ** 2 / (2.0 * calib.n_points))
-        if k == 0:
-            d1, s1, _ = depth_stack_to_path(pos.object.depth_mm, sensor)
-            measured1, reference1 = d1, ref_path
-            common = _plane_departure(calib, rays, reference_residual_sigma_px)
-    if d1 is None or s1 is None:  # pragma: no cover - positions is non-empty
-        raise GlassgaugeError("capture.positions: position 1 has no object depth")
+    rays = boards.rays
+    measured1, sigma1, _ = depth_stack_to_path(capture.positions[0].object.depth_mm, sensor)
+    d1, s1 = measured1, sigma1
     if object_path_mm is not None:
         d1 = np.asarray(object_path_mm, dtype=np.float64)
         if object_sigma_mm is not None:
             s1 = np.asarray(object_sigma_mm, dtype=np.float64)
+    common = _plane_departure(boards.calibrations[0], rays, reference_residual_sigma_px)
     if common is not None:
         d1 = d1 - common
+    rejected = 0
     if object_mask is None:
-        # Glass lengthens the optical path: the bare board shows no excess path E = D - B1.V1.
-        excess = d1 - np.einsum("...i,...i->...", boards[0], rays)
-        sig = np.where(np.isfinite(s1), s1, np.inf)
-        object_mask = np.logical_and.reduce(decoded) & (excess > np.maximum(min_excess_mm, 5.0 * sig))
+        object_mask, rejected = _default_object_mask(boards, d1, s1, measured1, sigma1, region)
+        _check_rejected(capture, rejected, bool(object_mask.any()))
+    reference1 = boards.reference_path_mm[0]
     # Saturated IR is the front surface's glare, which reads nearer than the board like a marker.
     saturation = getattr(sensor, "ir_saturation", None)
-    ir1 = np.asarray(positions[0].object.ir, dtype=np.float64)
+    ir1 = np.asarray(capture.positions[0].object.ir, dtype=np.float64)
     glare = (ir1 >= 0.99 * float(65535.0 if saturation is None else saturation)).any(axis=0)
     markers = detect_markers(measured1, reference1, np.asarray(object_mask, dtype=bool), exclude=glare)
     mount_info = capture.metadata.get("mount")
     if mount_mask is None and isinstance(mount_info, dict) and mount_info.get("kind", "none") != "none":
         mount_mask = detect_mount(measured1, reference1) & ~markers
-    return compute_light_paths(
+    paths = compute_light_paths(
         rays,
-        np.stack(boards),
+        boards.board_mm,
         d1,
         sigma_path_mm=np.where(np.isfinite(s1), s1, np.inf),
-        sigma_board_mm=np.stack(sig_boards),
+        sigma_board_mm=boards.sigma_board_mm,
         valid=object_mask,
         mount=mount_mask,
-        sigma_board_floor_mm=float(np.sqrt(np.mean(floor2))) if floor2 else 0.0,
+        sigma_board_floor_mm=boards.sigma_floor_mm,
         markers=markers if markers.any() else None,
     )
+    paths.extra["object_regions_rejected"] = int(rejected)
+    return paths
