@@ -142,11 +142,10 @@ def _median_sigma(var: F64) -> float:
 
 def _confirmed(
     candidate: Mask, excess: F64, var_e: F64, direct: F64, var_x: F64, params: RegionParams
-) -> tuple[Mask, int]:
-    """Connected regions of ``candidate`` whose direct excess confirms their excess path."""
+) -> tuple[Mask, Mask]:
+    """Connected regions of ``candidate`` whose direct excess confirms their excess path, and the others."""
     labels, _ = ndimage.label(candidate, structure=np.ones((3, 3), bool))
     keep = np.zeros(candidate.shape, dtype=bool)
-    rejected = 0
     k = params.n_sigma
     for idx, sl in enumerate(ndimage.find_objects(labels), start=1):
         if sl is None:
@@ -156,7 +155,6 @@ def _confirmed(
         e, ve = excess[sl][region], var_e[sl][region]
         fin = np.isfinite(x) & np.isfinite(vx)
         if not fin.any():
-            rejected += 1
             continue
         med_x = float(np.median(x[fin]))
         med_e = float(np.median(e))
@@ -167,9 +165,7 @@ def _confirmed(
         agrees = abs(diff) <= params.direct_tolerance * med_e + k * diff_sigma
         if farther and agrees:
             keep[sl] |= region
-        else:
-            rejected += 1
-    return keep, rejected
+    return keep, candidate & ~keep
 
 
 def object_region(
@@ -179,7 +175,7 @@ def object_region(
     direct_excess_mm: ArrayLike,
     direct_sigma_mm: ArrayLike,
     params: RegionParams | None = None,
-) -> tuple[Mask, int]:
+) -> tuple[Mask, Mask]:
     """Pixels seen through the object (module docstring: per pixel, window median, confirmation).
 
     Parameters
@@ -201,9 +197,9 @@ def object_region(
     -------
     mask : ndarray of bool, shape (H, W)
         The confirmed object pixels.
-    n_rejected : int
-        Candidate regions left out because their direct excess does not
-        confirm them (a calibration artefact, swapped recordings).
+    rejected : ndarray of bool, shape (H, W)
+        Candidate pixels left out because their region's direct excess does
+        not confirm it (a calibration artefact, swapped recordings, noise).
     """
     params = RegionParams() if params is None else params
     e = np.asarray(excess_mm, dtype=np.float64)

@@ -415,7 +415,7 @@ def _plane_departure(calib: BoardCalibration, rays: F64, sigma_px: float) -> F64
 
 def _default_object_mask(
     boards: CalibratedBoards, d1: F64, s1: F64, measured1: F64, sigma1: F64, region: RegionParams
-) -> tuple[Mask, int]:
+) -> tuple[Mask, Mask]:
     """The object pixels of :func:`object_region` from the position-1 data."""
     rays = boards.rays
     excess = d1 - np.einsum("...i,...i->...", boards.board_mm[0], rays)
@@ -426,19 +426,26 @@ def _default_object_mask(
     return object_region(excess, sig, usable, direct, direct_sigma, region)
 
 
-def _check_rejected(capture: CaptureSet, rejected: int, found: bool) -> None:
-    """Refuse a capture whose excess-path regions are no object (the capture-level hint as a second line)."""
-    if not rejected:
+def _check_rejected(capture: CaptureSet, rejected: Mask, found: Mask) -> None:
+    """Refuse a capture whose excess path is mostly no object (the capture-level hint as a second line).
+
+    Small rejected regions (noise, a rim) beside a confirmed object are left out
+    silently; when the rejected pixels outnumber the confirmed ones the
+    capture is refused, naming swapped recordings where
+    :func:`glassgauge.capture.swapped_conditions_hint` sees them.
+    """
+    n_rejected, n_found = int(rejected.sum()), int(found.sum())
+    if n_rejected == 0 or n_rejected < n_found:
         return
     why = (
-        f"light paths: {rejected} region(s) show an excess path E = D - B1.V1 that the same pixels' direct "
-        "excess D_obj - D_ref does not confirm (glass reads farther than the bare board, by about E)"
+        f"light paths: {n_rejected} pixels show an excess path E = D - B1.V1 that the same pixels' direct "
+        "excess D_obj - D_ref does not confirm (glass reads farther than the bare board, by about E), "
+        f"against {n_found} confirmed"
     )
     hint = swapped_conditions_hint(capture)
     if hint is not None:
         raise GlassgaugeError(f"{hint}; {why}")
-    if not found:
-        raise GlassgaugeError(f"{why}: no object found; are the reference and object recordings swapped?")
+    raise GlassgaugeError(f"{why}: no object found; are the reference and object recordings swapped?")
 
 
 def light_paths_from_capture(
@@ -498,8 +505,8 @@ def light_paths_from_capture(
     Returns
     -------
     LightPaths
-        ``extra["object_regions_rejected"]``: candidate regions of excess
-        path that the direct excess did not confirm (0 with ``object_mask``).
+        ``extra["object_rejected_px"]``: candidate pixels of excess path that
+        the direct excess did not confirm (0 with ``object_mask``).
 
     Raises
     ------
@@ -521,10 +528,11 @@ def light_paths_from_capture(
     common = _plane_departure(boards.calibrations[0], rays, reference_residual_sigma_px)
     if common is not None:
         d1 = d1 - common
-    rejected = 0
+    n_rejected = 0
     if object_mask is None:
         object_mask, rejected = _default_object_mask(boards, d1, s1, measured1, sigma1, region)
-        _check_rejected(capture, rejected, bool(object_mask.any()))
+        _check_rejected(capture, rejected, object_mask)
+        n_rejected = int(rejected.sum())
     reference1 = boards.reference_path_mm[0]
     # Saturated IR is the front surface's glare, which reads nearer than the board like a marker.
     saturation = getattr(sensor, "ir_saturation", None)
@@ -545,5 +553,5 @@ def light_paths_from_capture(
         sigma_board_floor_mm=boards.sigma_floor_mm,
         markers=markers if markers.any() else None,
     )
-    paths.extra["object_regions_rejected"] = int(rejected)
+    paths.extra["object_rejected_px"] = n_rejected
     return paths
