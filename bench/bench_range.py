@@ -122,7 +122,8 @@ def table(rows: Sequence[dict[str, Any]]) -> list[str]:
         lines.append(
             f"| {r['scene']} | {r['thickness_mm']:g} | {t['rmse_mm']:.4f} | {t['bias_mm']:+.4f} | "
             f"{t['coverage95']:.3f} | {t['measured_fraction']:.3f} | {g['measured_fraction']:.3f} | "
-            f"{t['pixels'] / max(g['pixels'], 1):.3f} | {r['lost_side']:.3f} / {r['lost_board']:.3f} / {r['lost_beside']:.3f} | "
+            f"{t['pixels'] / max(g['pixels'], 1):.3f} | "
+            f"{r['lost_side']:.3f} / {r['lost_board']:.3f} / {r['lost_beside']:.3f} | "
             f"{u['holes']:.3f} / {u['undecoded']:.3f} / {u['other']:.3f} |"
         )
     return lines
