@@ -24,6 +24,7 @@ from glassgauge.errors import GlassgaugeError
 from glassgauge.pipeline import measure
 from glassgauge.reconstruct import light_paths_from_capture
 from glassgauge.reconstruct.object_region import RegionParams, object_region, window_median_excess
+from glassgauge.report.summary import summarize
 from glassgauge.simulate import builtin_scene, simulate_capture
 from glassgauge.verdict import ExitCode
 
@@ -78,6 +79,10 @@ def test_thin_plate_measured_on_most_pixels_unbiased(thin_capture):
     assert abs(err.mean()) < 0.5 * np.median(m.uncertainty_mm[measured])
     assert np.sqrt(np.mean(err**2)) < 0.15
     assert np.mean(np.abs(err) <= 1.96 * m.uncertainty_mm[measured]) >= 0.9
+    lost = summarize(m)["unmeasured"]
+    assert lost["basis"] == "truth" and lost["fraction"] <= 0.3
+    assert sum(lost["parts"].values()) == pytest.approx(lost["fraction"])
+    assert "unmeasured" in lost["reason"]
 
 
 def test_swapped_thin_capture_refused(thin_capture):

@@ -14,6 +14,7 @@ Python numbers). Keys always present:
 ``converged``, ``message``, ``position_determined``, ``position_source``,
 ``position_std_mm``, ``thickness_determined``, ``not_determined_reason``,
 ``holes_fraction``, ``holes_filled_fraction``, ``board_valid_fraction``,
+``unmeasured`` (the object's unmeasured fraction and why, :mod:`.unmeasured`),
 ``sample_points``, ``timings_s`` (per stage plus ``total``), ``versions``,
 ``source``, ``image_shape``, ``schema``.
 
@@ -50,6 +51,7 @@ from glassgauge.metrics import (
     thickness_error_stats,
     tolerance_check,
 )
+from glassgauge.report.unmeasured import unmeasured_breakdown
 
 __all__ = ["SCHEMA", "json_safe", "software_versions", "summarize", "summary_to_json"]
 
@@ -209,6 +211,7 @@ def summarize(m: Measurement) -> dict[str, Any]:
             int((m.holes & np.isfinite(m.depth_after_mm)).sum()) / n_holes if n_holes else nan
         ),
         "board_valid_fraction": float(m.board_valid.mean()),
+        "unmeasured": unmeasured_breakdown(m),
         "timings_s": timings,
         "versions": {**software_versions(), **m.versions},
     }
