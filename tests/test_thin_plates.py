@@ -23,6 +23,7 @@ from glassgauge.capture import BoardPosition, CaptureSet, write_capture
 from glassgauge.errors import GlassgaugeError
 from glassgauge.pipeline import measure
 from glassgauge.reconstruct import light_paths_from_capture
+from glassgauge.reconstruct.board_calibration import calibrate_board_positions
 from glassgauge.reconstruct.object_region import RegionParams, object_region, window_median_excess
 from glassgauge.report.summary import summarize
 from glassgauge.simulate import builtin_scene, simulate_capture
@@ -181,3 +182,17 @@ def test_bad_region_parameters(kwargs, name):
 def test_object_region_shapes_checked():
     with pytest.raises(GlassgaugeError, match="direct_excess_mm"):
         object_region(np.zeros((4, 4)), np.ones((4, 4)), np.ones((4, 4), bool), np.zeros((3, 4)), np.ones((4, 4)))
+
+
+def test_board_calibration_stage(thin_capture):
+    boards = calibrate_board_positions(thin_capture)
+    k = len(thin_capture.positions)
+    h, w = thin_capture.shape
+    assert boards.board_mm.shape == (k, h, w, 3) and boards.decoded.shape == (k, h, w)
+    # On the bare board, the board point a pixel sees lies on its own ray at the reference's range.
+    bare = boards.decoded[0] & ~ndimage.binary_dilation(thin_capture.ground_truth.masks["object"], iterations=3)
+    bare &= np.isfinite(boards.reference_path_mm[0])
+    along = np.einsum("...i,...i->...", boards.board_mm[0], boards.rays)
+    assert np.median(np.abs(along - boards.reference_path_mm[0])[bare]) < 0.5
+    with pytest.raises(GlassgaugeError, match="object_decoded"):
+        calibrate_board_positions(thin_capture, object_decoded=[])

@@ -37,7 +37,7 @@ from scipy import ndimage
 
 from glassgauge.errors import GlassgaugeError
 
-__all__ = ["RegionParams", "object_region", "window_median_excess"]
+__all__ = ["RegionParams", "attenuating_regions", "object_region", "window_median_excess"]
 
 F64 = NDArray[np.float64]
 Mask = NDArray[np.bool_]
@@ -64,6 +64,9 @@ class RegionParams:
         region's median ``E``, in ``(0, 1)``.
     n_sigma : float
         Significance of every test, in standard deviations.
+    max_ir_ratio : float
+        Largest median IR ratio (object over reference condition) of a region
+        seen through glass, in ``(0, 1]`` (:func:`attenuating_regions`).
     """
 
     strong_mm: float = 1.0
@@ -72,6 +75,7 @@ class RegionParams:
     window_px: int = 7
     direct_tolerance: float = 0.5
     n_sigma: float = 5.0
+    max_ir_ratio: float = 0.97
 
     def __post_init__(self) -> None:
         for name in ("strong_mm", "seed_mm", "grow_mm", "n_sigma"):
@@ -85,6 +89,8 @@ class RegionParams:
         w = self.window_px
         if isinstance(w, bool) or int(w) != w or w < 3 or w % 2 == 0:
             raise GlassgaugeError(f"window_px: expected an odd integer >= 3, got {w!r}")
+        if not (0.0 < self.max_ir_ratio <= 1.0):
+            raise GlassgaugeError(f"max_ir_ratio: expected a value in (0, 1], got {self.max_ir_ratio!r}")
         if not (0.0 < self.direct_tolerance < 1.0):
             raise GlassgaugeError(f"direct_tolerance: expected a value in (0, 1), got {self.direct_tolerance!r}")
 
@@ -166,6 +172,49 @@ def _confirmed(
         if farther and agrees:
             keep[sl] |= region
     return keep, candidate & ~keep
+
+
+def attenuating_regions(mask: ArrayLike, ir_ratio: ArrayLike, max_ratio: float) -> tuple[Mask, Mask]:
+    """Connected regions of ``mask`` that dim the board as glass does, and the others.
+
+    The board seen through glass loses the Fresnel reflections of the surfaces
+    twice, ``tau = (1 - R)^4``: about 0.85 of the bare board's IR for uncoated
+    glass at normal incidence (R = 4 %), less through absorbing or tilted
+    glass. A region whose median IR ratio (object over reference condition,
+    the mean of the pattern stack) exceeds ``max_ratio`` shows the board as
+    bright as without the object: no glass is in the way (beside a mount in
+    swapped recordings the bare board reads up to 1.5 mm farther, like a thin
+    plate, at an IR ratio of 1.01). An anti-reflection coated part transmits
+    up to 0.98: this test is meant for a capture that already looks swapped.
+
+    Parameters
+    ----------
+    mask : array_like of bool, shape (H, W)
+        Candidate object pixels.
+    ir_ratio : array_like, shape (H, W)
+        IR of the object condition over the reference condition (NaN where unknown).
+    max_ratio : float
+        Largest median ratio of a region kept.
+
+    Returns
+    -------
+    kept, dropped : ndarray of bool, shape (H, W)
+    """
+    m = np.asarray(mask, dtype=bool)
+    ratio = np.asarray(ir_ratio, dtype=np.float64)
+    if ratio.shape != m.shape:
+        raise GlassgaugeError(f"ir_ratio: expected shape {m.shape}, got {ratio.shape}")
+    labels, _ = ndimage.label(m, structure=np.ones((3, 3), bool))
+    kept = np.zeros(m.shape, dtype=bool)
+    for idx, sl in enumerate(ndimage.find_objects(labels), start=1):
+        if sl is None:
+            continue
+        region = labels[sl] == idx
+        values = ratio[sl][region]
+        values = values[np.isfinite(values)]
+        if values.size and float(np.median(values)) <= max_ratio:
+            kept[sl] |= region
+    return kept, m & ~kept
 
 
 def object_region(

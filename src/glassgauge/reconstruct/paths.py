@@ -30,7 +30,7 @@ from glassgauge.errors import GlassgaugeError
 from glassgauge.patterns import BoardCalibration, BoardDecode
 from glassgauge.reconstruct.board_calibration import CalibratedBoards, calibrate_board_positions
 from glassgauge.reconstruct.depth import depth_stack_to_path
-from glassgauge.reconstruct.object_region import RegionParams, object_region
+from glassgauge.reconstruct.object_region import RegionParams, attenuating_regions, object_region
 from glassgauge.reconstruct.opaque import detect_markers, detect_mount
 
 __all__ = [
@@ -426,23 +426,38 @@ def _default_object_mask(
     return object_region(excess, sig, usable, direct, direct_sigma, region)
 
 
-def _check_rejected(capture: CaptureSet, rejected: Mask, found: Mask) -> None:
-    """Refuse a capture whose excess path is mostly no object (the capture-level hint as a second line).
+def _ir_ratio(capture: CaptureSet) -> F64:
+    """Position 1's IR of the object over the reference condition (pattern-stack means), NaN where dark."""
+    pos = capture.positions[0]
+    obj = np.asarray(pos.object.ir, dtype=np.float64).mean(axis=0)
+    ref = np.asarray(pos.reference.ir, dtype=np.float64).mean(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(ref > 0, obj / ref, np.nan)
 
-    Small rejected regions (noise, a rim) beside a confirmed object are left out
-    silently; when the rejected pixels outnumber the confirmed ones the
-    capture is refused, naming swapped recordings where
-    :func:`glassgauge.capture.swapped_conditions_hint` sees them.
+
+def _confirm_capture(
+    capture: CaptureSet, object_mask: Mask, rejected: Mask, region: RegionParams
+) -> tuple[Mask, Mask]:
+    """Refuse a capture whose excess path is mostly no object; the capture-level hint as a second line.
+
+    Where :func:`glassgauge.capture.swapped_conditions_hint` sees swapped
+    recordings, the regions must also dim the board as glass does
+    (:func:`attenuating_regions`). Small rejected regions (noise, a rim)
+    beside a confirmed object are left out silently; when the rejected pixels
+    outnumber the confirmed ones the capture is refused.
     """
-    n_rejected, n_found = int(rejected.sum()), int(found.sum())
+    hint = swapped_conditions_hint(capture) if (object_mask.any() or rejected.any()) else None
+    if hint is not None:
+        object_mask, dim = attenuating_regions(object_mask, _ir_ratio(capture), region.max_ir_ratio)
+        rejected = rejected | dim
+    n_rejected, n_found = int(rejected.sum()), int(object_mask.sum())
     if n_rejected == 0 or n_rejected < n_found:
-        return
+        return object_mask, rejected
     why = (
         f"light paths: {n_rejected} pixels show an excess path E = D - B1.V1 that the same pixels' direct "
-        "excess D_obj - D_ref does not confirm (glass reads farther than the bare board, by about E), "
-        f"against {n_found} confirmed"
+        "excess D_obj - D_ref or the board's dimming does not confirm (glass reads farther than the bare "
+        f"board, by about E, and dims it), against {n_found} confirmed"
     )
-    hint = swapped_conditions_hint(capture)
     if hint is not None:
         raise GlassgaugeError(f"{hint}; {why}")
     raise GlassgaugeError(f"{why}: no object found; are the reference and object recordings swapped?")
@@ -531,7 +546,7 @@ def light_paths_from_capture(
     n_rejected = 0
     if object_mask is None:
         object_mask, rejected = _default_object_mask(boards, d1, s1, measured1, sigma1, region)
-        _check_rejected(capture, rejected, object_mask)
+        object_mask, rejected = _confirm_capture(capture, object_mask, rejected, region)
         n_rejected = int(rejected.sum())
     reference1 = boards.reference_path_mm[0]
     # Saturated IR is the front surface's glare, which reads nearer than the board like a marker.

@@ -114,7 +114,7 @@ def smooth_data(lp: LightPaths, n: float, n_group: float, params: SolverParams) 
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = np.where(mask, dev**2 / (2.0 * var_dir), np.nan)
     # Median / ln 2 is the mean of the null's Exp(1) statistic, robust to a filled hole's board points.
-    stat = float(np.nanmedian(ratio)) / np.log(2.0) if np.isfinite(ratio).any() else float("nan")
+    stat = float(np.nanmedian(ratio)) / np.log(2.0) if (~np.isnan(ratio)).any() else float("nan")
     cos2_b = dot(v1, np.broadcast_to(board_normal, v1.shape)) ** 2
     var_e = lp.sigma_path_mm**2 + lp.sigma_board_mm[0] ** 2 * (1.0 - cos2_b)
     chi_d = np.ones(mask.shape)
