@@ -75,7 +75,7 @@ class RegionParams:
     window_px: int = 7
     direct_tolerance: float = 0.5
     n_sigma: float = 5.0
-    max_ir_ratio: float = 0.97
+    max_ir_ratio: float = 0.98
 
     def __post_init__(self) -> None:
         for name in ("strong_mm", "seed_mm", "grow_mm", "n_sigma"):
@@ -184,8 +184,9 @@ def attenuating_regions(mask: ArrayLike, ir_ratio: ArrayLike, max_ratio: float) 
     the mean of the pattern stack) exceeds ``max_ratio`` shows the board as
     bright as without the object: no glass is in the way (beside a mount in
     swapped recordings the bare board reads up to 1.5 mm farther, like a thin
-    plate, at an IR ratio of 1.01). An anti-reflection coated part transmits
-    up to 0.98: this test is meant for a capture that already looks swapped.
+    plate, at an IR ratio of 1.01; so does the whole bare board under an
+    uncorrected depth drift between the recordings). An anti-reflection coated
+    part transmits up to about 0.98: raise ``max_ratio`` for one.
 
     Parameters
     ----------

@@ -438,20 +438,24 @@ def _ir_ratio(capture: CaptureSet) -> F64:
 def _confirm_capture(
     capture: CaptureSet, object_mask: Mask, rejected: Mask, region: RegionParams
 ) -> tuple[Mask, Mask]:
-    """Refuse a capture whose excess path is mostly no object; the capture-level hint as a second line.
+    """Keep the regions that dim the board as glass does; refuse a capture whose excess is mostly no object.
 
-    Where :func:`glassgauge.capture.swapped_conditions_hint` sees swapped
-    recordings, the regions must also dim the board as glass does
-    (:func:`attenuating_regions`). Small rejected regions (noise, a rim)
-    beside a confirmed object are left out silently; when the rejected pixels
-    outnumber the confirmed ones the capture is refused.
+    A depth offset between the recordings (uncorrected drift) or swapped
+    recordings raise ``E`` and ``X`` alike on the bare board; only glass dims
+    it (:func:`attenuating_regions`). Small rejected regions (noise, a rim)
+    beside a confirmed object are left out silently. The capture is refused
+    when no region is confirmed, or when the rejected pixels outnumber the
+    confirmed ones and :func:`glassgauge.capture.swapped_conditions_hint` sees
+    swapped recordings.
     """
-    hint = swapped_conditions_hint(capture) if (object_mask.any() or rejected.any()) else None
-    if hint is not None:
+    if object_mask.any():
         object_mask, dim = attenuating_regions(object_mask, _ir_ratio(capture), region.max_ir_ratio)
         rejected = rejected | dim
     n_rejected, n_found = int(rejected.sum()), int(object_mask.sum())
     if n_rejected == 0 or n_rejected < n_found:
+        return object_mask, rejected
+    hint = swapped_conditions_hint(capture)
+    if hint is None and n_found:
         return object_mask, rejected
     why = (
         f"light paths: {n_rejected} pixels show an excess path E = D - B1.V1 that the same pixels' direct "
