@@ -24,7 +24,12 @@ from glassgauge.errors import GlassgaugeError
 from glassgauge.pipeline import measure
 from glassgauge.reconstruct import light_paths_from_capture
 from glassgauge.reconstruct.board_calibration import calibrate_board_positions
-from glassgauge.reconstruct.object_region import RegionParams, object_region, window_median_excess
+from glassgauge.reconstruct.object_region import (
+    RegionParams,
+    attenuating_regions,
+    object_region,
+    window_median_excess,
+)
 from glassgauge.report.summary import summarize
 from glassgauge.simulate import builtin_scene, simulate_capture
 from glassgauge.verdict import ExitCode
@@ -172,6 +177,7 @@ def test_window_median_sigma_matches_the_scatter():
         ({"grow_mm": 2.0}, "grow_mm"),
         ({"seed_mm": float("nan")}, "seed_mm"),
         ({"direct_tolerance": 1.0}, "direct_tolerance"),
+        ({"max_ir_ratio": 0.0}, "max_ir_ratio"),
     ],
 )
 def test_bad_region_parameters(kwargs, name):
@@ -196,3 +202,16 @@ def test_board_calibration_stage(thin_capture):
     assert np.median(np.abs(along - boards.reference_path_mm[0])[bare]) < 0.5
     with pytest.raises(GlassgaugeError, match="object_decoded"):
         calibrate_board_positions(thin_capture, object_decoded=[])
+
+
+def test_only_regions_that_dim_the_board_are_glass():
+    mask = np.zeros((30, 40), bool)
+    mask[2:10, 2:10] = True  # glass: the board at 0.85 of its bare IR
+    mask[15:25, 20:35] = True  # a depth offset on the bare board: IR unchanged
+    ratio = np.ones(mask.shape)
+    ratio[2:10, 2:10] = 0.85
+    kept, dropped = attenuating_regions(mask, ratio, 0.98)
+    assert kept[2:10, 2:10].all() and not kept[15:25, 20:35].any()
+    assert dropped[15:25, 20:35].all() and not dropped[2:10, 2:10].any()
+    with pytest.raises(GlassgaugeError, match="ir_ratio"):
+        attenuating_regions(mask, ratio[:5], 0.98)
