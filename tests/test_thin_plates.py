@@ -111,7 +111,7 @@ def test_swapped_thin_capture_exit_code(thin_capture, tmp_path: Path):
 
 @pytest.mark.slow
 def test_thick_block_measured_where_light_reaches_both_boards():
-    capture = _plate(100.0, 10, "plate30_nomount")
+    capture = _plate(100.0, 30, "plate30_nomount")
     m = measure(capture)
     region = _through(capture)
     measured = np.asarray(m.measured, bool) & region
