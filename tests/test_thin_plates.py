@@ -215,3 +215,16 @@ def test_only_regions_that_dim_the_board_are_glass():
     assert dropped[15:25, 20:35].all() and not dropped[2:10, 2:10].any()
     with pytest.raises(GlassgaugeError, match="ir_ratio"):
         attenuating_regions(mask, ratio[:5], 0.98)
+
+
+def test_brighter_object_recording_keeps_the_glass(thin_capture):
+    """An exposure or emitter change between the recordings is the gain, measured on the bare board."""
+    brighter = []
+    for p in thin_capture.positions:
+        ir = np.minimum(np.asarray(p.object.ir, dtype=np.float64) * 1.25, 65000.0).astype(p.object.ir.dtype)
+        brighter.append(replace(p, object=replace(p.object, ir=ir)))
+    cap = CaptureSet(thin_capture.sensor, thin_capture.material, thin_capture.board, brighter,
+                     thin_capture.ground_truth, thin_capture.metadata)
+    base = light_paths_from_capture(thin_capture).valid
+    lp = light_paths_from_capture(cap)
+    assert lp.valid.sum() >= 0.95 * base.sum()

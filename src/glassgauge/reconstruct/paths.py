@@ -27,6 +27,7 @@ from scipy import ndimage
 
 from glassgauge.capture import CaptureSet, swapped_conditions_hint
 from glassgauge.errors import GlassgaugeError
+from glassgauge.patching.holes import ir_gain
 from glassgauge.patterns import BoardCalibration, BoardDecode
 from glassgauge.reconstruct.board_calibration import CalibratedBoards, calibrate_board_positions
 from glassgauge.reconstruct.depth import depth_stack_to_path
@@ -426,17 +427,23 @@ def _default_object_mask(
     return object_region(excess, sig, usable, direct, direct_sigma, region)
 
 
-def _ir_ratio(capture: CaptureSet) -> F64:
-    """Position 1's IR of the object over the reference condition (pattern-stack means), NaN where dark."""
+def _ir_ratio(capture: CaptureSet, same_surface: Mask) -> F64:
+    """Position 1's IR of the object over the reference condition (pattern-stack means), NaN where dark.
+
+    Divided by the gain between the two recordings (:func:`glassgauge.patching.holes.ir_gain`: the
+    median ratio where both see the same board surface directly), so that an exposure or emitter
+    change between the recordings is not read as the glass's attenuation.
+    """
     pos = capture.positions[0]
     obj = np.asarray(pos.object.ir, dtype=np.float64).mean(axis=0)
     ref = np.asarray(pos.reference.ir, dtype=np.float64).mean(axis=0)
+    gain = ir_gain(obj, ref, same_surface)
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(ref > 0, obj / ref, np.nan)
+        return np.where(ref > 0, obj / (gain * ref), np.nan)
 
 
 def _confirm_capture(
-    capture: CaptureSet, object_mask: Mask, rejected: Mask, region: RegionParams
+    capture: CaptureSet, object_mask: Mask, rejected: Mask, region: RegionParams, seen_directly: Mask
 ) -> tuple[Mask, Mask]:
     """Keep the regions that dim the board as glass does; refuse a capture whose excess is mostly no object.
 
@@ -449,7 +456,10 @@ def _confirm_capture(
     swapped recordings.
     """
     if object_mask.any():
-        object_mask, dim = attenuating_regions(object_mask, _ir_ratio(capture), region.max_ir_ratio)
+        # The board beside the object, away from its blurred rim: the gain's pixels.
+        beside = seen_directly & ~ndimage.binary_dilation(object_mask | rejected, iterations=3)
+        ratio = _ir_ratio(capture, beside)
+        object_mask, dim = attenuating_regions(object_mask, ratio, region.max_ir_ratio)
         rejected = rejected | dim
     n_rejected, n_found = int(rejected.sum()), int(object_mask.sum())
     if n_rejected == 0 or n_rejected < n_found:
@@ -550,7 +560,11 @@ def light_paths_from_capture(
     n_rejected = 0
     if object_mask is None:
         object_mask, rejected = _default_object_mask(boards, d1, s1, measured1, sigma1, region)
-        object_mask, rejected = _confirm_capture(capture, object_mask, rejected, region)
+        with np.errstate(invalid="ignore"):
+            seen_directly = np.abs(measured1 - boards.reference_path_mm[0]) <= 4.0 * np.hypot(
+                sigma1, boards.reference_sigma_mm[0]
+            ) + 0.5
+        object_mask, rejected = _confirm_capture(capture, object_mask, rejected, region, seen_directly)
         n_rejected = int(rejected.sum())
     reference1 = boards.reference_path_mm[0]
     # Saturated IR is the front surface's glare, which reads nearer than the board like a marker.
