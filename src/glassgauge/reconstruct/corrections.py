@@ -40,15 +40,26 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
+from glassgauge.camera import ray_norm_factor
+from glassgauge.capture import CaptureSet, Condition, depth_to_path_mm
 from glassgauge.errors import GlassgaugeError
+from glassgauge.patterns.board import fit_plane_robust
+from glassgauge.reconstruct.depth_curve import DepthCurve, read_depth_curve
+from glassgauge.reconstruct.recordings import RecordingPaths, shift_condition
 
-__all__ = ["CorrectionParams", "CorrectionReport", "correct_capture", "direct_board_mask", "fit_difference_plane"]
+__all__ = [
+    "CorrectionParams",
+    "CorrectionReport",
+    "correct_capture",
+    "direct_board_mask",
+    "drift_offset_sigma_mm",
+    "fit_difference_plane",
+]
 
 F64 = NDArray[np.float64]
 Mask = NDArray[np.bool_]
@@ -97,7 +108,7 @@ class CorrectionParams:
 
     drift: bool = True
     stage: bool = True
-    depth_curve: Any = None
+    depth_curve: DepthCurve | str | Path | None = None
     use_capture_curve: bool = True
     amplitude: bool = True
     multipath: bool = True
@@ -152,7 +163,12 @@ class CorrectionReport:
         RMS of the smoothed ``E_K - E_1`` over the object (excess path at the
         last minus the first position), mm.
     multipath_strength : float
-        Estimated relative amplitude of the board-glass second return.
+        Estimated relative amplitude of the board-glass second return (the
+        value applied, ``r >= 0``).
+    multipath_strength_sigma : float
+        Its standard uncertainty.
+    multipath_model : str
+        The strength field the fit chose (``constant`` or ``linear``; "" if not fitted).
     reference_residual_mm : dict
         Per position, RMS of the reference's smoothed departure from its board plane, mm.
     stage_sigma_mm : float
@@ -181,13 +197,15 @@ class CorrectionReport:
     amplitude_slope_mm: dict[str, float] = field(default_factory=dict)
     multipath_disagreement_mm: float = 0.0
     multipath_strength: float = 0.0
+    multipath_strength_sigma: float = 0.0
+    multipath_model: str = ""
     curve: str = ""
     curve_sigma_mm: float = 0.0
     residual_path_mm: dict[str, float] = field(default_factory=dict)
     applied: dict[str, bool] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         """Plain-JSON form."""
         return {name: getattr(self, name) for name in self.__dataclass_fields__}
 
@@ -267,19 +285,15 @@ def fit_difference_plane(
     return np.asarray(coef, dtype=np.float64), np.asarray(cov, dtype=np.float64), inl, int(inl.sum())
 
 
-def _amplitude_slope(capture: Any, pos: Any, sensor: Any, mean_path: Any) -> tuple[float, float] | None:
+def _amplitude_slope(work: RecordingPaths, k: int) -> tuple[float, float] | None:
     """Slope ``k`` of the offset ``k ln(a_ref / a)`` from a reference's dark-pattern depth, and its sigma, mm."""
-    from glassgauge.capture import depth_to_path_mm
-    from glassgauge.reconstruct.depth import prepare_depth
-
-    dark_stack = pos.reference.depth_dark_mm
-    names = capture.board.pattern_names()
-    if dark_stack is None or "white" not in names or "black" not in names:
+    names = work.capture.board.pattern_names()
+    if work.positions[k].reference.depth_dark_mm is None or "white" not in names or "black" not in names:
         return None
-    white_ir = np.asarray(pos.reference.ir[names.index("white")], dtype=np.float64)
-    black_ir = np.asarray(pos.reference.ir[names.index("black")], dtype=np.float64)
-    dark = prepare_depth(depth_to_path_mm(dark_stack, sensor))[0]
-    white = mean_path(pos.reference)
+    ref = work.positions[k].reference
+    white_ir = np.asarray(ref.ir[names.index("white")], dtype=np.float64)
+    black_ir = np.asarray(ref.ir[names.index("black")], dtype=np.float64)
+    dark, white = work.mean(k, "dark"), work.mean(k, "reference")
     with np.errstate(invalid="ignore", divide="ignore"):
         log_ratio = np.log(white_ir / black_ir)
         ok = np.isfinite(dark) & np.isfinite(white) & np.isfinite(log_ratio) & (log_ratio > 0.5)
@@ -291,37 +305,7 @@ def _amplitude_slope(capture: Any, pos: Any, sensor: Any, mean_path: Any) -> tup
     return k_mm, 1.253 * spread / math.sqrt(ok.sum())
 
 
-def _white(capture: Any, pos: Any, condition: str) -> F64 | None:
-    names = capture.board.pattern_names()
-    if "white" not in names:
-        return None
-    return np.asarray(getattr(pos, condition).ir[names.index("white")], dtype=np.float64)
-
-
-def _shift_stack(depth: Any, delta_path_mm: F64, to_depth: F64) -> Any:
-    depth = np.asarray(depth)
-    ok = np.isfinite(depth) & (depth > 0)
-    return np.where(ok, depth + delta_path_mm / to_depth, depth).astype(depth.dtype)
-
-
-def _shift_condition(cond: Any, delta_path_mm: F64, to_depth: F64, dark_delta_mm: F64 | None = None) -> Any:
-    """A copy of a condition with ``delta_path_mm`` (H, W) or (N, H, W) added to every valid depth frame.
-
-    The dark-pattern frames of the same recording get ``dark_delta_mm``, or
-    the same ``(H, W)`` shift when it is per pixel only.
-    """
-    dark = cond.depth_dark_mm
-    if dark is not None:
-        dd = dark_delta_mm if dark_delta_mm is not None else (delta_path_mm if np.ndim(delta_path_mm) == 2 else None)
-        if dd is None:
-            raise GlassgaugeError("internal: a per-frame shift needs its own shift of the dark-pattern frames")
-        dark = _shift_stack(dark, dd, to_depth)
-    return replace(cond, depth_mm=_shift_stack(cond.depth_mm, delta_path_mm, to_depth), depth_dark_mm=dark)
-
-
-def _resolve_curve(capture: Any, params: CorrectionParams, base_dir: Path | None) -> Any:
-    from glassgauge.reconstruct.depth_curve import DepthCurve, read_depth_curve
-
+def _resolve_curve(capture: CaptureSet, params: CorrectionParams, base_dir: Path | None) -> DepthCurve | None:
     curve = params.depth_curve
     if curve is None and params.use_capture_curve:
         ref = capture.metadata.get("depth_correction")
@@ -332,9 +316,170 @@ def _resolve_curve(capture: Any, params: CorrectionParams, base_dir: Path | None
     return read_depth_curve(curve)
 
 
+def _apply_curve(capture: CaptureSet, curve: DepthCurve, to_depth: F64) -> CaptureSet:
+    """Every depth frame (dark-pattern frames too) corrected as ``d - w(d)``."""
+
+    def corrected(cond: Condition) -> Condition:
+        path = depth_to_path_mm(cond.depth_mm, capture.sensor)
+        dark_shift = None
+        if cond.depth_dark_mm is not None:
+            dark_shift = np.nan_to_num(-curve.correction_mm(depth_to_path_mm(cond.depth_dark_mm, capture.sensor)))
+        return shift_condition(cond, np.nan_to_num(-curve.correction_mm(path)), to_depth, dark_shift)
+
+    new = [replace(pos, reference=corrected(pos.reference), object=corrected(pos.object)) for pos in capture.positions]
+    return replace(capture, positions=new)
+
+
+def _correct_amplitude(work: RecordingPaths, params: CorrectionParams, report: CorrectionReport) -> None:
+    """Amplitude-related offset: the slope per e-fold from the dark-pattern depth, the amplitude change from the IR."""
+    amp_resid = 0.0
+    for k, pos in enumerate(work.positions):
+        slope = _amplitude_slope(work, k)
+        if slope is None:
+            continue
+        k_mm, k_sigma = slope
+        report.amplitude_slope_mm[pos.name] = k_mm
+        ir_o, ir_r = work.white(k, "object"), work.white(k, "reference")
+        if ir_o is None or ir_r is None:
+            continue
+        with np.errstate(invalid="ignore", divide="ignore"):
+            log_ratio = np.log(ir_r / ir_o)
+        log_ratio = np.where(np.isfinite(log_ratio) & (np.abs(log_ratio) < 1.5), log_ratio, 0.0)
+        if k == 0:
+            glass = np.abs(log_ratio) > 2 * params.ir_ratio_tol
+            typical = float(np.median(np.abs(log_ratio[glass]))) if glass.any() else 0.0
+            amp_resid = k_sigma * typical if params.amplitude else abs(k_mm) * typical
+        if params.amplitude:
+            work.add_shift(k, "object", -k_mm * log_ratio)
+    if not report.amplitude_slope_mm:
+        report.notes.append("no dark-pattern depth: the amplitude-related offset is neither corrected nor assessed")
+    report.applied["amplitude"] = params.amplitude and bool(report.amplitude_slope_mm)
+    report.residual_path_mm["amplitude"] = amp_resid
+
+
+def _sector_jackknife(coef: F64, inliers: Mask, diff: F64, work: RecordingPaths, g: F64, n_sectors: int = 8) -> float:
+    """Block-jackknife standard error of the drift plane at the object, sectors of direct pixels about it.
+
+    Neighbouring direct pixels share their errors (the board's texture, the
+    light through the object's edge), which the fit's own covariance does not
+    know; leaving out one angular sector at a time shows it.
+    """
+    x, y = work.x_u[inliers], work.y_u[inliers]
+    angle = np.arctan2(y - g[2], x - g[1])
+    sector = np.minimum(((angle + math.pi) / (2 * math.pi) * n_sectors).astype(int), n_sectors - 1)
+    values = []
+    for s in range(n_sectors):
+        keep = sector != s
+        if keep.sum() < 10 or keep.all():
+            continue
+        a = np.stack([np.ones(int(keep.sum())), x[keep], y[keep]], axis=1)
+        values.append(float(g @ np.linalg.lstsq(a, diff[inliers][keep], rcond=None)[0]))
+    if len(values) < 3:
+        return 0.0
+    vals = np.asarray(values)
+    return float(math.sqrt((len(vals) - 1) / len(vals) * float(np.sum((vals - vals.mean()) ** 2))))
+
+
+def _correct_drift(work: RecordingPaths, params: CorrectionParams, report: CorrectionReport) -> None:
+    """Drift / common-mode offset between the object and the reference recording of each position."""
+    drift_resid2 = 0.0
+    for k, pos in enumerate(work.positions):
+        ref_path, obj_path = work.mean(k, "reference"), work.mean(k, "object")
+        ir_o, ir_r = work.white(k, "object"), work.white(k, "reference")
+        if ir_o is None or ir_r is None:
+            report.notes.append(f"{pos.name}: no white IR image; drift not estimated")
+            continue
+        direct = direct_board_mask(ir_o, ir_r, obj_path, ref_path, tol=params.ir_ratio_tol)
+        if direct.sum() < params.min_direct_px:
+            report.notes.append(
+                f"{pos.name}: only {int(direct.sum())} board pixels seen directly in both recordings; "
+                "drift not estimated"
+            )
+            continue
+        diff = obj_path - ref_path
+        coef, cov, inliers, count = fit_difference_plane(diff, direct, work.x_u, work.y_u)
+        # The object's region: pixels the object changes (IR ratio far from 1) where both have depth.
+        with np.errstate(invalid="ignore", divide="ignore"):
+            changed = np.isfinite(obj_path) & np.isfinite(ref_path) & (np.abs(ir_o / ir_r - 1.0) > 0.08)
+        region = changed if changed.sum() >= 10 else np.isfinite(obj_path)
+        g = np.array([1.0, float(np.mean(work.x_u[region])), float(np.mean(work.y_u[region]))])
+        at_obj = float(g @ coef)
+        sig = max(math.sqrt(max(float(g @ cov @ g), 0.0)), _sector_jackknife(coef, inliers, diff, work, g))
+        report.drift_plane_mm[pos.name] = [float(c) for c in coef]
+        report.drift_at_object_mm[pos.name] = at_obj
+        report.drift_sigma_mm[pos.name] = sig
+        report.direct_px[pos.name] = count
+        if k == 0:
+            drift_resid2 = sig**2 if params.drift else at_obj**2 + sig**2
+        if params.drift:
+            work.add_shift(k, "object", -(coef[0] + coef[1] * work.x_u + coef[2] * work.y_u))
+    report.applied["drift"] = params.drift and bool(report.drift_plane_mm)
+    report.residual_path_mm["drift"] = float(np.sqrt(drift_resid2))
+
+
+def _reference_planes(work: RecordingPaths) -> list[tuple[F64, float, float]]:
+    """Robust board plane ``(normal, offset, offset's standard error)`` of every reference recording."""
+    planes: list[tuple[F64, float, float]] = []
+    for k in range(len(work.positions)):
+        path = work.mean(k, "reference")
+        ok = np.isfinite(path)
+        if ok.sum() < 100:
+            return []
+        pts = path[ok, None] * work.rays[ok]
+        # The robust fit on every 4th point finds the inliers; one total least squares on all of them refines it.
+        normal, d_mm, w_fit = fit_plane_robust(pts[::4], n_trials=50)
+        res = pts @ normal - d_mm
+        scale = 1.4826 * float(np.median(np.abs(res[::4][w_fit > 0]))) + 1e-9
+        inl = pts[np.abs(res) <= 3.0 * scale]
+        centre = inl.mean(axis=0)
+        normal = np.linalg.svd(np.cov((inl - centre).T))[0][:, 2]
+        normal = normal if normal[2] >= 0 else -normal
+        d_mm = float(normal @ centre)
+        res = inl @ normal - d_mm
+        planes.append((normal, d_mm, float(np.std(res) / math.sqrt(max(len(inl), 1)))))
+    return planes
+
+
+def _correct_stage(work: RecordingPaths, params: CorrectionParams, report: CorrectionReport) -> None:
+    """The stage readings fix the board planes' separation (module docstring, 2.)."""
+    positions = work.positions
+    stages = [pos.stage_mm for pos in positions]
+    stage_resid = 0.0
+    planes = _reference_planes(work) if all(s is not None for s in stages) else []
+    if not planes:
+        report.notes.append("stage readings missing; board-plane separation not constrained")
+    offsets2 = []
+    for k in range(1, len(planes)):
+        (n1, c1, s1), (nk, ck, sk) = planes[0], planes[k]
+        angle = math.degrees(math.acos(min(1.0, abs(float(nk @ n1)))))
+        if angle > 2.0:
+            report.notes.append(
+                f"{positions[k].name}: board plane turned {angle:.1f} deg against position 1; "
+                "stage constraint not applied"
+            )
+            continue
+        # fit_plane_robust orients every normal with n_z >= 0: the offsets compare directly.
+        measured = ck - c1
+        offset = measured - math.copysign(abs(float(stages[k] or 0.0) - float(stages[0] or 0.0)), measured)
+        report.stage_offset_mm[positions[k].name] = offset
+        sig = math.sqrt(2.0 * params.stage_sigma_mm**2 + s1**2 + sk**2)
+        offsets2.append(sig**2 if params.stage else offset**2 + sig**2)
+        if params.stage:
+            # A drift is a path offset common to the recording: one shift of every path that moves the
+            # plane by -offset on average (a plane translation would bend it by 1 - cos(ray angle)).
+            cos_k = float(np.median((work.rays @ n1)[np.isfinite(work.mean(k, "reference"))]))
+            shift = np.full(work.to_depth.shape, -offset / cos_k)
+            work.add_shift(k, "reference", shift)
+            work.add_shift(k, "object", shift)
+    stage_resid = math.sqrt(max(offsets2)) if offsets2 else 0.0
+    report.applied["stage"] = params.stage and bool(report.stage_offset_mm)
+    report.stage_sigma_mm = stage_resid
+    report.residual_path_mm["stage"] = stage_resid
+
+
 def correct_capture(
-    capture: Any, params: CorrectionParams | None = None, *, base_dir: str | Path | None = None
-) -> tuple[Any, CorrectionReport]:
+    capture: CaptureSet, params: CorrectionParams | None = None, *, base_dir: str | Path | None = None
+) -> tuple[CaptureSet, CorrectionReport]:
     """Correct the depth frames of a capture for drift, board-plane offsets and wiggling.
 
     Parameters
@@ -351,177 +496,33 @@ def correct_capture(
     (CaptureSet, CorrectionReport)
         The capture with corrected depth frames (everything else shared) and
         the report (module docstring). The report's ``residual_path_mm`` has
-        the terms ``drift``, ``stage`` and ``depth_curve``.
+        the terms ``depth_curve``, ``amplitude``, ``drift``, ``stage`` and
+        ``multipath`` (the disagreement between the positions; the multipath
+        fit of the measurement replaces it).
     """
-    from glassgauge.camera import pixel_rays, ray_norm_factor, undistort_normalized
-    from glassgauge.capture import depth_to_path_mm
-    from glassgauge.patterns.board import fit_plane_robust
-
     params = CorrectionParams() if params is None else params
-    sensor = capture.sensor
-    intr = sensor.intrinsics
-    rays = pixel_rays(intr)
-    to_depth = ray_norm_factor(intr) if sensor.depth_convention == "z" else np.ones(intr.shape)
-    v, u = np.mgrid[0 : intr.height, 0 : intr.width].astype(np.float64)
-    xy = undistort_normalized(np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy], axis=-1), intr)
-    x_u, y_u = xy[..., 0], xy[..., 1]
+    if not isinstance(capture, CaptureSet):
+        raise GlassgaugeError(f"capture: expected a CaptureSet, got {type(capture).__name__}")
     report = CorrectionReport()
-    positions = list(capture.positions)
-
-    def mean_path(cond: Any) -> F64:
-        from glassgauge.reconstruct.depth import prepare_depth
-
-        return prepare_depth(depth_to_path_mm(cond.depth_mm, sensor))[0]
-
-    # 1. Depth-correction curve (wiggling), frame by frame.
     curve = _resolve_curve(capture, params, None if base_dir is None else Path(base_dir))
     if curve is not None:
-        new = []
-        for pos in positions:
-            conds = {}
-            for name in ("reference", "object"):
-                cond = getattr(pos, name)
-                path = depth_to_path_mm(cond.depth_mm, sensor)
-                dark_shift = None
-                if cond.depth_dark_mm is not None:
-                    dark_path = depth_to_path_mm(cond.depth_dark_mm, sensor)
-                    dark_shift = np.nan_to_num(-curve.correction_mm(dark_path))
-                conds[name] = _shift_condition(
-                    cond, np.nan_to_num(-curve.correction_mm(path)), to_depth, dark_shift
-                )
-            new.append(replace(pos, **conds))
-        positions = new
+        intr = capture.sensor.intrinsics
+        to_depth = ray_norm_factor(intr) if capture.sensor.depth_convention == "z" else np.ones(intr.shape)
+        capture = _apply_curve(capture, curve, to_depth)
         report.curve = curve.source or "given"
         report.curve_sigma_mm = float(curve.sigma_mm)
     report.applied["depth_curve"] = curve is not None
     report.residual_path_mm["depth_curve"] = float(curve.sigma_mm) if curve is not None else 0.0
-
-    # 2a. Amplitude-related offset: the reference's dark-pattern depth gives the slope per e-fold of
-    #     amplitude; the white-IR ratio object/reference gives each pixel's amplitude change.
-    amp_resid = 0.0
-    for k, pos in enumerate(positions):
-        slope = _amplitude_slope(capture, pos, sensor, mean_path)
-        if slope is None:
-            continue
-        k_mm, k_sigma = slope
-        report.amplitude_slope_mm[pos.name] = k_mm
-        ir_o, ir_r = _white(capture, pos, "object"), _white(capture, pos, "reference")
-        if ir_o is None or ir_r is None:
-            continue
-        with np.errstate(invalid="ignore", divide="ignore"):
-            log_ratio = np.log(ir_r / ir_o)
-        log_ratio = np.where(np.isfinite(log_ratio) & (np.abs(log_ratio) < 1.5), log_ratio, 0.0)
-        if k == 0:
-            glass = np.abs(log_ratio) > 2 * params.ir_ratio_tol
-            typical = float(np.median(np.abs(log_ratio[glass]))) if glass.any() else 0.0
-            amp_resid = k_sigma * typical if params.amplitude else abs(k_mm) * typical
-        if params.amplitude:
-            positions[k] = replace(pos, object=_shift_condition(pos.object, -k_mm * log_ratio, to_depth))
-    if not report.amplitude_slope_mm:
-        report.notes.append("no dark-pattern depth: the amplitude-related offset is neither corrected nor assessed")
-    report.applied["amplitude"] = params.amplitude and bool(report.amplitude_slope_mm)
-    report.residual_path_mm["amplitude"] = amp_resid
-
-    # 2. Drift / common-mode offset between the object and the reference recording of each position.
-    drift_resid2 = 0.0
-    for k, pos in enumerate(positions):
-        ref_path, obj_path = mean_path(pos.reference), mean_path(pos.object)
-        ir_o, ir_r = _white(capture, pos, "object"), _white(capture, pos, "reference")
-        if ir_o is None or ir_r is None:
-            report.notes.append(f"{pos.name}: no white IR image; drift not estimated")
-            continue
-        direct = direct_board_mask(ir_o, ir_r, obj_path, ref_path, tol=params.ir_ratio_tol)
-        if direct.sum() < params.min_direct_px:
-            report.notes.append(
-                f"{pos.name}: only {int(direct.sum())} board pixels seen directly in both recordings; "
-                "drift not estimated"
-            )
-            continue
-        coef, cov, _, count = fit_difference_plane(obj_path - ref_path, direct, x_u, y_u)
-        # The object's region: pixels the object changes (IR ratio far from 1) where both have depth.
-        with np.errstate(invalid="ignore", divide="ignore"):
-            changed = np.isfinite(obj_path) & np.isfinite(ref_path) & (np.abs(ir_o / ir_r - 1.0) > 0.08)
-        region = changed if changed.sum() >= 10 else np.isfinite(obj_path)
-        g = np.array([1.0, float(np.mean(x_u[region])), float(np.mean(y_u[region]))])
-        at_obj = float(g @ coef)
-        sig = float(np.sqrt(max(g @ cov @ g, 0.0)))
-        report.drift_plane_mm[pos.name] = [float(c) for c in coef]
-        report.drift_at_object_mm[pos.name] = at_obj
-        report.drift_sigma_mm[pos.name] = sig
-        report.direct_px[pos.name] = count
-        if k == 0:
-            drift_resid2 = sig**2 if params.drift else at_obj**2 + sig**2
-        if params.drift:
-            plane = coef[0] + coef[1] * x_u + coef[2] * y_u
-            positions[k] = replace(pos, object=_shift_condition(pos.object, -plane, to_depth))
-    report.applied["drift"] = params.drift and bool(report.drift_plane_mm)
-    report.residual_path_mm["drift"] = float(np.sqrt(drift_resid2))
-
-    # 3. Stage readings fix the board planes' separation.
-    stages = [pos.stage_mm for pos in positions]
-    stage_resid = 0.0
-    if all(s is not None for s in stages):
-        planes: list[tuple[F64, float, float]] = []
-        for pos in positions:
-            path = mean_path(pos.reference)
-            ok = np.isfinite(path)
-            if ok.sum() < 100:
-                planes = []
-                break
-            normal, d_mm, w_fit = fit_plane_robust(path[ok, None] * rays[ok])
-            res = (path[ok, None] * rays[ok]) @ normal - d_mm
-            fit_in = w_fit > 0
-            sig_d = float(np.std(res[fit_in]) / math.sqrt(max(int(fit_in.sum()), 1)))
-            planes.append((normal, d_mm, sig_d))
-        if planes:
-            n1, c1, s1 = planes[0]
-            offsets2 = []
-            for k in range(1, len(positions)):
-                nk, ck, sk = planes[k]
-                angle = math.degrees(math.acos(min(1.0, abs(float(nk @ n1)))))
-                if angle > 2.0:
-                    report.notes.append(
-                        f"{positions[k].name}: board plane turned {angle:.1f} deg against position 1; "
-                        "stage constraint not applied"
-                    )
-                    continue
-                # fit_plane_robust orients every normal with n_z >= 0: the offsets compare directly.
-                c_k, c_1 = ck, c1
-                measured = c_k - c_1
-                expected = math.copysign(abs(float(stages[k]) - float(stages[0])), measured)
-                offset = measured - expected
-                report.stage_offset_mm[positions[k].name] = offset
-                sig = math.sqrt(2.0 * params.stage_sigma_mm**2 + s1**2 + sk**2)
-                offsets2.append(sig**2 if params.stage else offset**2 + sig**2)
-                if params.stage:
-                    # A drift is a path offset common to the recording: one shift of every path that moves
-                    # the plane by -offset on average (a plane translation would bend it by 1 - cos(ray angle)).
-                    ref_k = mean_path(positions[k].reference)
-                    cos_k = float(np.median((rays @ n1)[np.isfinite(ref_k)]))
-                    shift = np.full(intr.shape, -offset / cos_k)
-                    pos = positions[k]
-                    positions[k] = replace(
-                        pos,
-                        reference=_shift_condition(pos.reference, shift, to_depth),
-                        object=_shift_condition(pos.object, shift, to_depth),
-                    )
-            stage_resid = math.sqrt(max(offsets2)) if offsets2 else 0.0
-    else:
-        report.notes.append("stage readings missing; board-plane separation not constrained")
-    report.applied["stage"] = params.stage and bool(report.stage_offset_mm)
-    report.stage_sigma_mm = stage_resid
-    report.residual_path_mm["stage"] = stage_resid
-
-    # 4. The reference's departure from its own board plane is removed in the light paths
-    #    (``light_paths_from_capture(reference_residual_sigma_px=...)``), against the calibration's plane.
+    work = RecordingPaths(capture)
+    _correct_amplitude(work, params, report)
+    _correct_drift(work, params, report)
+    _correct_stage(work, params, report)
+    # The reference's departure from its own board plane is removed in the light paths
+    # (``light_paths_from_capture(reference_residual_sigma_px=...)``), against the calibration's plane.
     report.applied["reference_residual"] = params.reference_residual
-
-    # 5. Multipath: for a plate the excess path is the same at every board position; a second return
-    #    whose extra path is the board-glass gap makes it differ (estimated, not corrected).
-    sigma_mp = _multipath_disagreement(capture, positions, mean_path, params, report)
-    report.residual_path_mm["multipath"] = sigma_mp
+    report.residual_path_mm["multipath"] = _multipath_disagreement(work, params, report)
     report.applied["multipath"] = False
-    return replace(capture, positions=positions), report
+    return work.corrected(), report
 
 
 #: RMS over the gap of the fused distance error per unit relative strength of a second return, mm
@@ -529,9 +530,7 @@ def correct_capture(
 _MULTIPATH_RMS_PER_UNIT_MM = 135.0
 
 
-def _multipath_disagreement(
-    capture: Any, positions: list[Any], mean_path: Any, params: CorrectionParams, report: CorrectionReport
-) -> float:
+def _multipath_disagreement(work: RecordingPaths, params: CorrectionParams, report: CorrectionReport) -> float:
     """Standard uncertainty of the position-1 path from multipath, from ``E_K - E_1`` over the object, mm.
 
     ``E_k`` is taken as the object path minus the reference path of the same
@@ -540,12 +539,12 @@ def _multipath_disagreement(
     positions are alike in size and independent in phase, the disagreement's
     variance is twice each one's; the noise of the smoothed maps is taken off.
     """
-    first, last = positions[0], positions[-1]
-    ir_o, ir_r = _white(capture, first, "object"), _white(capture, first, "reference")
+    last = len(work.positions) - 1
+    ir_o, ir_r = work.white(0, "object"), work.white(0, "reference")
     if ir_o is None or ir_r is None:
         return 0.0
-    e1 = mean_path(first.object) - mean_path(first.reference)
-    e2 = mean_path(last.object) - mean_path(last.reference)
+    e1 = work.mean(0, "object") - work.mean(0, "reference")
+    e2 = work.mean(last, "object") - work.mean(last, "reference")
     with np.errstate(invalid="ignore", divide="ignore"):
         glass = np.isfinite(e1) & np.isfinite(e2) & (np.abs(ir_o / ir_r - 1.0) > 2 * params.ir_ratio_tol) & (e1 > 1.0)
     glass = ndimage.binary_erosion(glass, structure=np.ones((3, 3), bool), iterations=3)
@@ -574,3 +573,19 @@ def _masked_gaussian(values: F64, mask: Mask, sigma_px: float) -> F64:
     den = ndimage.gaussian_filter(mask.astype(np.float64), sigma_px, mode="nearest")
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(den > 1e-3, num / den, np.nan)
+
+
+def drift_offset_sigma_mm(capture: CaptureSet, report: CorrectionReport) -> float:
+    """Standard uncertainty of the offset between the first and last positions' object paths after the drift step.
+
+    The root sum of squares of the two drift fits' standard errors at the
+    object (where the drift was not corrected: of the measured drift too);
+    0 where a position's drift was not estimated.
+    """
+    total = 0.0
+    applied = bool(report.applied.get("drift"))
+    for pos in (capture.positions[0], capture.positions[-1]):
+        sig = report.drift_sigma_mm.get(pos.name, 0.0)
+        at_obj = 0.0 if applied else report.drift_at_object_mm.get(pos.name, 0.0)
+        total += sig**2 + at_obj**2
+    return math.sqrt(total)

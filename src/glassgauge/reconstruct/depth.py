@@ -44,20 +44,26 @@ def prepare_depth(stack: ArrayLike, *, min_count: int = 1) -> tuple[F64, F64, ND
     count : ndarray, shape (H, W), int64
         Number of valid frames.
     """
-    z = np.asarray(stack, dtype=np.float64)
+    z = np.asarray(stack)
+    if z.dtype not in (np.float32, np.float64):
+        z = z.astype(np.float64)
     if z.ndim != 3:
         raise GlassgaugeError(f"depth stack: expected shape (N, H, W), got {z.shape}")
     if z.shape[0] < 1:
         raise GlassgaugeError("depth stack: expected at least one frame, got 0")
     if isinstance(min_count, bool) or not isinstance(min_count, int) or min_count < 1:
         raise GlassgaugeError(f"min_count: expected a positive integer, got {min_count!r}")
-    ok = np.isfinite(z) & (z > 0)
-    count = ok.sum(axis=0).astype(np.int64)
-    zz = np.where(ok, z, 0.0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean = zz.sum(axis=0) / count
-        dev = np.where(ok, z - mean, 0.0)
-        std = np.sqrt((dev * dev).sum(axis=0) / (count - 1))
+    with np.errstate(invalid="ignore"):
+        ok = z > 0
+    ok &= np.isfinite(z)
+    count = np.count_nonzero(ok, axis=0).astype(np.int64)
+    # Masked reductions: no full-size temporaries for the invalid samples.
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        # Sums in float64 whatever the stack's dtype; deviations in the stack's dtype (no float64 copy of it).
+        mean = np.sum(z, axis=0, where=ok, dtype=np.float64) / count
+        dev = z - mean.astype(z.dtype)
+        dev *= dev
+        std = np.sqrt(np.sum(dev, axis=0, where=ok, dtype=np.float64) / (count - 1))
     mean = np.where(count >= min_count, mean, np.nan)
     std = np.where((count >= 2) & (count >= min_count), std, np.nan)
     return mean, std, count

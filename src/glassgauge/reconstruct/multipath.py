@@ -4,43 +4,74 @@ Light scattered by the board, mirrored by the glass's back surface onto the
 board again and scattered to the camera arrives with an extra one-way path
 equal to the board-glass gap ``t`` and a relative amplitude ``r`` (about
 ``R_back`` times the board's albedo times a geometric factor: about 1 %). Per
-modulation frequency ``f`` it shifts the measured distance by
-``(c / 4 pi f) atan2(r sin phi, 1 + r cos phi)`` with ``phi = 4 pi f t / c``;
-to first order in ``r`` the fused distance (weights ``w_f``) is off by::
+modulation frequency ``f`` the phasor sum shifts the measured distance by
+``s_f atan2(r sin(t / s_f), 1 + r cos(t / s_f))`` with ``s_f = c / 4 pi f``;
+the fused distance (weights ``w_f``) is off by::
 
-    eps(t) = r G(t),   G(t) = sum_f w_f (c / 4 pi f) sin(4 pi f t / c)
+    eps(t; r) = sum_f w_f s_f atan2(r sin(t / s_f), 1 + r cos(t / s_f))
+              = r G(t) + O(r^2),   G(t) = sum_f w_f s_f sin(t / s_f)
 
 For a plate the excess path is the same at every board position, so
 ``m = E_K - E_1 - |B_K - B_1| (1 - V1.V2)`` (the last term: a wedge's own
-geometric difference) measures ``r (G(t_K) - G(t_1))`` with
+geometric difference) measures ``eps(t_K) - eps(t_1)`` with
 ``t_K = t_1 + |B_K - B_1|``. Where the reconstruction fixed the object's
-position, ``t_1 = |B_1 - A_2|`` is known and ``r`` follows by least squares;
-the position-1 path is then corrected by ``r G(t_1)``. ``E_k`` is taken as
-the object path minus the reference path of the same pixel (common offsets
+position, ``t_1 = |B_1 - A_2|`` is known and the strength follows by weighted
+least squares (weights: the inverse noise variance of ``m`` from the frame
+spread, scaled by the Birge ratio when the scatter exceeds it). ``E_k`` is the
+object path minus the reference path of the same pixel (common offsets
 cancel), the reference taken as its fitted plane plus the smoothed departure
 from it (its noise stays out).
+
+Two strength fields are compared by the Bayesian information criterion: a
+constant ``r`` and ``r0 + r1 x_u + r2 y_u`` (the back surface's Fresnel
+reflectance and the board's albedo vary slowly over the object); the linear
+one is kept only when it lowers the BIC. Since ``G(t_K) - G(t_1)`` is almost
+the same at every pixel, a residual offset between the two positions' object
+recordings (the drift fits' standard errors) is indistinguishable from ``r``:
+its standard uncertainty enters ``u(r)``. A second return only lengthens a
+path, so ``r >= 0``: the least-squares likelihood truncated to ``r >= 0`` is
+the posterior; its mode ``max(r_fit, 0)`` is applied, with the root-mean-square
+distance of the posterior from it as the standard uncertainty (for a clearly
+positive fit the least-squares value and its standard error; on a capture
+without multipath nothing or a small correction with an uncertainty that
+covers it, never a confident negative one).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
+from scipy import ndimage, special
 
-__all__ = ["MultipathEstimate", "estimate_multipath", "multipath_response_mm"]
+from glassgauge import tof
+from glassgauge.camera import undistort_normalized
+from glassgauge.capture import CaptureSet, Condition
+from glassgauge.patterns.board import fit_plane_robust
+from glassgauge.reconstruct.depth import depth_stack_to_path
+from glassgauge.reconstruct.paths import LightPaths
+from glassgauge.reconstruct.result import Reconstruction
+
+__all__ = [
+    "MultipathEstimate",
+    "constrained_strength",
+    "estimate_multipath",
+    "multipath_error_mm",
+    "multipath_response_mm",
+    "position_difference",
+    "truncated_normal_moments",
+]
 
 F64 = NDArray[np.float64]
+Mask = NDArray[np.bool_]
 
 _C_MM_PER_S = 299_792_458_000.0
 
 
-def multipath_response_mm(gap_mm: Any, profile: Any = None) -> F64:
-    """``G(t)``: fused distance error per unit relative strength of a second return ``t`` farther, mm."""
-    from glassgauge import tof
-
+def multipath_response_mm(gap_mm: ArrayLike, profile: tof.ToFProfile | None = None) -> F64:
+    """``G(t) = sum_f w_f s_f sin(t / s_f)``: fused distance error per unit strength, mm (first order)."""
     prof = tof.KINECT_V2_TOF if profile is None else profile
     t = np.asarray(gap_mm, dtype=np.float64)
     out = np.zeros_like(t)
@@ -50,25 +81,77 @@ def multipath_response_mm(gap_mm: Any, profile: Any = None) -> F64:
     return out
 
 
+def multipath_error_mm(gap_mm: ArrayLike, strength: ArrayLike, profile: tof.ToFProfile | None = None) -> F64:
+    """Exact fused distance error ``eps(t; r)`` of a second return (module docstring), mm."""
+    prof = tof.KINECT_V2_TOF if profile is None else profile
+    t = np.asarray(gap_mm, dtype=np.float64)
+    r = np.asarray(strength, dtype=np.float64)
+    out = np.zeros(np.broadcast_shapes(t.shape, r.shape))
+    for f, w in zip(prof.freqs_hz, prof.weights, strict=True):
+        scale = _C_MM_PER_S / (4.0 * math.pi * f)
+        out += w * scale * np.arctan2(r * np.sin(t / scale), 1.0 + r * np.cos(t / scale))
+    return out
+
+
+def truncated_normal_moments(mean: float, sigma: float) -> tuple[float, float]:
+    """Mean and standard deviation of ``N(mean, sigma^2)`` truncated to ``[0, inf)``.
+
+    With ``a = -mean / sigma`` and ``lam = phi(a) / (1 - Phi(a))``: mean
+    ``mean + sigma lam``, variance ``sigma^2 (1 + a lam - lam^2)``.
+    """
+    if not sigma > 0:
+        return max(mean, 0.0), 0.0
+    a = -mean / sigma
+    # erfcx keeps phi(a) / (1 - Phi(a)) finite for a far in the tail.
+    lam = math.sqrt(2.0 / math.pi) / float(special.erfcx(a / math.sqrt(2.0)))
+    var = 1.0 + a * lam - lam * lam
+    return mean + sigma * lam, sigma * math.sqrt(max(var, 0.0))
+
+
+def constrained_strength(fitted: float, sigma: float) -> tuple[float, float]:
+    """The strength applied, ``max(fitted, 0)``, and its root-mean-square error under the ``r >= 0`` posterior.
+
+    The likelihood ``N(fitted, sigma^2)`` with the physical bound ``r >= 0``
+    gives a truncated-normal posterior (mean ``mu``, deviation ``s``,
+    :func:`truncated_normal_moments`); its mode ``max(fitted, 0)`` is applied,
+    and ``sqrt(s^2 + (mu - mode)^2)`` is the standard uncertainty of that
+    choice (``sigma`` for a clearly positive fit, about ``0.6 sigma`` at 0).
+    """
+    mode = max(fitted, 0.0)
+    mu, s = truncated_normal_moments(fitted, sigma)
+    return mode, math.hypot(s, mu - mode)
+
+
 @dataclass(frozen=True)
 class MultipathEstimate:
-    """Fitted relative strength ``r`` of the board-glass return and what is left.
+    """Fitted relative strength of the board-glass return and what is left.
 
     Attributes
     ----------
     strength : float
-        ``r``.
+        ``r`` applied (the truncated-normal mean; the field's mean over the
+        fit pixels for the linear model).
     strength_sigma : float
         Its standard uncertainty.
     residual_mm : float
-        Standard uncertainty of the corrected position-1 path, mm.
+        Standard uncertainty of the corrected position-1 path, mm:
+        ``u(r)`` times the RMS of ``G(t_1)`` and the model's misfit.
     correction_mm : ndarray, shape (H, W)
-        ``r G(t_1)``, subtracted from ``D`` (0 where unknown).
+        ``eps(t_1; r)``, subtracted from ``D`` (0 where the gap is unknown).
     n_px : int
         Pixels of the fit.
     uncorrected_mm : float
         Standard uncertainty of the path if it is not corrected:
-        ``sqrt(r^2 + u(r)^2)`` times the RMS of ``G(t_1)``, mm.
+        ``sqrt(r^2 + u(r)^2)`` times the RMS of ``G(t_1)`` and the misfit, mm.
+    fitted : float
+        The least-squares strength before the ``r >= 0`` constraint.
+    fitted_sigma : float
+        Its standard error.
+    model : str
+        ``"constant"`` or ``"linear"`` (the BIC's choice).
+    misfit_mm : float
+        RMS of the smoothed fit residual beyond its noise, carried to the
+        position-1 path, mm.
     """
 
     strength: float
@@ -77,18 +160,18 @@ class MultipathEstimate:
     correction_mm: F64
     n_px: int
     uncorrected_mm: float = 0.0
+    fitted: float = 0.0
+    fitted_sigma: float = 0.0
+    model: str = "constant"
+    misfit_mm: float = 0.0
 
-    def apply(self, paths: Any) -> Any:
+    def apply(self, paths: LightPaths) -> LightPaths:
         """Light paths with ``D`` corrected."""
         return replace(paths, path_mm=np.asarray(paths.path_mm) - self.correction_mm)
 
 
 def _smooth_reference(ref_mm: F64, rays: F64, sigma_px: float = 4.0) -> F64:
     """The reference path without its noise: its fitted board plane plus the smoothed departure from it."""
-    from scipy import ndimage
-
-    from glassgauge.patterns.board import fit_plane_robust
-
     ok = np.isfinite(ref_mm)
     if ok.sum() < 100:
         return ref_mm
@@ -102,77 +185,216 @@ def _smooth_reference(ref_mm: F64, rays: F64, sigma_px: float = 4.0) -> F64:
         return np.where(ok & (den > 1e-3), plane + num / den, np.nan)
 
 
-def estimate_multipath(
-    capture: Any,
-    paths: Any,
-    rec: Any,
-    *,
-    min_px: int = 200,
-    min_strength: float = 1e-4,
-    model_fraction: float = 0.2,
-) -> MultipathEstimate | None:
-    """Fit ``r`` from a measurement whose object position is determined (module docstring).
+def _excess(obj: Condition, ref: Condition, capture: CaptureSet, rays: F64) -> tuple[F64, F64]:
+    """Object minus smoothed reference path of one position, and the object path's noise variance."""
+    path, sigma, _ = depth_stack_to_path(obj.depth_mm, capture.sensor)
+    ref_path = depth_stack_to_path(ref.depth_mm, capture.sensor)[0]
+    return np.asarray(path - _smooth_reference(ref_path, rays), dtype=np.float64), np.asarray(sigma**2)
 
-    A strength below ``min_strength`` or three standard errors (or negative) is not
-    corrected; the estimate and its uncertainty enter the residual instead.
-    ``model_fraction`` of the corrected error is kept as the first-order
-    model's own uncertainty (measured: 10-20 % of the error remained on the
-    simulated plates).
 
-    Returns None when the position is not determined, fewer than ``min_px``
-    pixels are usable, or ``G(t_K) - G(t_1)`` is too uniform to separate ``r``.
+def position_difference(capture: CaptureSet, paths: LightPaths) -> tuple[F64, F64]:
+    """``m = E_K - E_1 - |B_K - B_1| (1 - V1.V2)`` and its noise variance (module docstring), mm and mm^2.
+
+    Parameters
+    ----------
+    capture : CaptureSet
+        The (sensor-corrected) capture; its first and last positions are used.
+    paths : LightPaths
+        ``B_1``, ``B_K``, ``V1``, ``V2``.
+
+    Returns
+    -------
+    m, var : ndarray, shape (H, W)
+        NaN where either position's depth is missing.
     """
-    from glassgauge.reconstruct.depth import depth_stack_to_path
-
-    if not bool(getattr(rec, "position_determined", False)):
-        return None
     first, last = capture.positions[0], capture.positions[-1]
-    sensor = capture.sensor
     rays = np.asarray(paths.rays)
-
-    def excess(pos: Any) -> tuple[F64, F64]:
-        obj, s_obj, _ = depth_stack_to_path(pos.object.depth_mm, sensor)
-        ref = depth_stack_to_path(pos.reference.depth_mm, sensor)[0]
-        return np.asarray(obj - _smooth_reference(ref, rays), dtype=np.float64), np.asarray(s_obj**2, dtype=np.float64)
-
-    (e1, v1_noise), (e2, v2_noise) = excess(first), excess(last)
-    noise_var = v1_noise + v2_noise
+    e1, v1 = _excess(first.object, first.reference, capture, rays)
+    e2, v2 = _excess(last.object, last.reference, capture, rays)
     b1 = np.asarray(paths.board1_mm)
-    bk = np.asarray(paths.board_mm)[-1]
-    v1, v2 = np.asarray(paths.rays), np.asarray(paths.exit_dir)
-    sep = np.linalg.norm(bk - b1, axis=-1)
-    geo = sep * (1.0 - np.einsum("...i,...i->...", v1, v2))
+    sep = np.linalg.norm(np.asarray(paths.board_mm)[-1] - b1, axis=-1)
+    geo = sep * (1.0 - np.einsum("...i,...i->...", rays, np.asarray(paths.exit_dir)))
+    return e2 - e1 - geo, v1 + v2
+
+
+def _image_coords(capture: CaptureSet) -> tuple[F64, F64]:
+    intr = capture.sensor.intrinsics
+    v, u = np.mgrid[0 : intr.height, 0 : intr.width].astype(np.float64)
+    xy = undistort_normalized(np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy], axis=-1), intr)
+    return xy[..., 0], xy[..., 1]
+
+
+def _weighted_fit(design: F64, y: F64, w: F64) -> tuple[F64, F64, float]:
+    """Weighted least squares: coefficients, their covariance (Birge-scaled) and chi^2."""
+    aw = design * w[:, None]
+    normal = design.T @ aw
+    coef = np.linalg.solve(normal, aw.T @ y)
+    res = y - design @ coef
+    chi2 = float(res @ (w * res))
+    dof = max(y.size - design.shape[1], 1)
+    cov = np.linalg.inv(normal) * max(1.0, chi2 / dof)
+    return np.asarray(coef, dtype=np.float64), np.asarray(cov, dtype=np.float64), chi2
+
+
+def _fit_strength(
+    t1: F64, sep: F64, m: F64, var: F64, xy: tuple[F64, F64], n_iter: int = 3
+) -> tuple[F64, F64, str, F64]:
+    """Strength field by Gauss-Newton on the exact model, constant or linear by BIC.
+
+    Returns the coefficients, their covariance, the model's name and the
+    residual ``m - (eps(t_K) - eps(t_1))`` of the chosen fit.
+    """
+    w = 1.0 / var
+    x_u, y_u = xy
+    fits = []
+    for name, cols in (("constant", 1), ("linear", 3)):
+        basis = np.stack([np.ones_like(x_u), x_u, y_u][:cols], axis=1)
+        coef = np.zeros(cols)
+        for _ in range(n_iter):
+            r = basis @ coef
+            h = 1e-4
+            pred = multipath_error_mm(t1 + sep, r) - multipath_error_mm(t1, r)
+            slope = (multipath_error_mm(t1 + sep, r + h) - multipath_error_mm(t1, r + h) - pred) / h
+            step, cov, chi2 = _weighted_fit(basis * slope[:, None], m - pred, w)
+            coef = coef + step
+        r = basis @ coef
+        res = m - (multipath_error_mm(t1 + sep, r) - multipath_error_mm(t1, r))
+        chi2 = float(res @ (w * res))
+        fits.append((chi2 + cols * math.log(m.size), coef, cov, name, res))
+    _, coef, cov, name, res = min(fits, key=lambda fit: fit[0])
+    return coef, cov, name, res
+
+
+def _misfit_var(res: F64, var: F64, ok: Mask, sigma_px: float) -> float:
+    """Variance of the smoothed residual field beyond what its noise gives (0 when not above it)."""
+    vals = np.zeros(ok.shape)
+    vals[ok] = res
+    noise = np.zeros(ok.shape)
+    noise[ok] = var
+    wt = ok.astype(np.float64)
+    den = ndimage.gaussian_filter(wt, sigma_px, mode="constant")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        smooth = ndimage.gaussian_filter(vals, sigma_px, mode="constant") / den
+        # Variance of a normalised Gaussian mean: sum k^2 v / (sum k)^2, k^2 a Gaussian of sigma / sqrt(2).
+        k2 = ndimage.gaussian_filter(noise, sigma_px / math.sqrt(2.0), mode="constant") / (4 * math.pi * sigma_px**2)
+        noise_smooth = k2 / den**2
+    inside = ok & (den > 0.5)
+    if inside.sum() < 10:
+        return 0.0
+    excess = float(np.mean(smooth[inside] ** 2) - np.mean(noise_smooth[inside]))
+    # Counted only where it exceeds twice its own sampling error (effective samples: one per kernel area).
+    n_eff = max(inside.sum() / (4 * math.pi * sigma_px**2), 1.0)
+    return excess if excess > 2.0 * float(np.mean(noise_smooth[inside])) * math.sqrt(2.0 / n_eff) else 0.0
+
+
+def _gap_everywhere(t1: F64, known: Mask, where: Mask, xy: tuple[F64, F64]) -> F64:
+    """``t_1`` where it is known, a plane in ``(x_u, y_u)`` fitted to it elsewhere on ``where``."""
+    out = np.where(known, t1, np.nan)
+    missing = where & ~known
+    if missing.any() and known.sum() >= 3:
+        a = np.stack([np.ones(int(known.sum())), xy[0][known], xy[1][known]], axis=1)
+        coef = np.linalg.lstsq(a, t1[known], rcond=None)[0]
+        out[missing] = coef[0] + coef[1] * xy[0][missing] + coef[2] * xy[1][missing]
+    return out
+
+
+def estimate_multipath(
+    capture: CaptureSet,
+    paths: LightPaths,
+    rec: Reconstruction,
+    *,
+    measured: Mask | None = None,
+    difference: tuple[F64, F64] | None = None,
+    offset_sigma_mm: float = 0.0,
+    min_px: int = 200,
+    clip_sigma: float = 4.0,
+    misfit_sigma_px: float = 4.0,
+) -> MultipathEstimate | None:
+    """Fit the second return's strength from a measurement whose object position is determined.
+
+    Parameters
+    ----------
+    capture : CaptureSet
+        The (sensor-corrected) capture; its first and last positions are used.
+    paths : LightPaths
+        The light paths the reconstruction used (``B_1``, ``B_K``, ``V1``, ``V2``).
+    rec : Reconstruction
+        Its result: ``valid``, ``back_mm`` (``A_2``), ``position_determined``.
+    measured : ndarray of bool, shape (H, W), optional
+        Pixels whose position-1 depth was measured, not filled (the fit
+        reads the recorded depth, which is wrong in holes); default all.
+    difference : (ndarray, ndarray), optional
+        :func:`position_difference` of ``capture`` and ``paths``, when already computed.
+    offset_sigma_mm : float
+        Standard uncertainty of a common offset between the two positions'
+        object paths left by the drift correction, mm (enters ``u(r)``).
+    min_px : int
+        Fewest usable pixels.
+    clip_sigma : float
+        Pixels whose normalised residual exceeds this are left out of the fit
+        (rims, specular rings, mixed pixels).
+    misfit_sigma_px : float
+        Smoothing of the residual field for the model's misfit, pixels.
+
+    Returns
+    -------
+    MultipathEstimate or None
+        None when the position is not determined, fewer than ``min_px``
+        pixels are usable, or ``G(t_K) - G(t_1)`` is too small to separate
+        ``r`` from the noise.
+    """
+    if not bool(rec.position_determined):
+        return None
+    m, var = position_difference(capture, paths) if difference is None else difference
+    b1 = np.asarray(paths.board1_mm)
+    sep = np.linalg.norm(np.asarray(paths.board_mm)[-1] - b1, axis=-1)
     t1 = np.linalg.norm(b1 - np.asarray(rec.back_mm), axis=-1)
-    m = e2 - e1 - geo
-    ok = np.asarray(rec.valid, bool) & np.isfinite(m) & np.isfinite(t1) & np.isfinite(sep) & np.isfinite(noise_var)
+    ok = np.asarray(rec.valid, bool) & np.isfinite(m) & np.isfinite(t1) & np.isfinite(sep)
+    ok &= np.isfinite(var) & (var > 0)
+    if measured is not None:
+        ok &= np.asarray(measured, dtype=bool)
     if ok.sum() < min_px:
         return None
     dg = multipath_response_mm(t1 + sep) - multipath_response_mm(t1)
-    x, y, nv = dg[ok], m[ok], noise_var[ok]
-    # Outliers (rims, specular rings) are clipped about the median before the fit.
-    dev = np.abs(y - np.median(y))
-    keep = dev <= 5.0 * 1.4826 * float(np.median(dev)) + 1e-9
-    x, y, nv = x[keep], y[keep], nv[keep]
-    sxx = float(x @ x)
-    if sxx < 1e-6 * x.size or x.size < min_px:
+    # Outliers (rims, specular rings) clipped about the median in units of each pixel's own noise.
+    z = (m - np.median(m[ok])) / np.sqrt(np.where(ok, var, 1.0))
+    keep = ok & (np.abs(z - np.median(z[ok])) <= clip_sigma * 1.4826 * float(np.median(np.abs(z[ok]))) + 1e-9)
+    # Below 1 mm of dG per unit strength the positions cannot tell a 1 % return from the noise.
+    if keep.sum() < min_px or float(np.sqrt(np.mean(dg[keep] ** 2))) < 1.0:
         return None
-    r = float(x @ y) / sxx
-    res = y - r * x
-    s2 = float(res @ res) / max(x.size - 1, 1)
-    r_sigma = math.sqrt(s2 / sxx)
+    xy = _image_coords(capture)
+    sub = (t1[keep], sep[keep], m[keep], var[keep], (xy[0][keep], xy[1][keep]))
+    coef, cov, model, res = _fit_strength(*sub)
+    mean_basis = np.array([1.0, float(np.mean(sub[4][0])), float(np.mean(sub[4][1]))])[: coef.size]
+    fitted = float(mean_basis @ coef)
+    sig_stat2 = float(mean_basis @ cov @ mean_basis)
+    # A common offset between the positions' object paths looks like r times the mean of dG.
+    sig_off = offset_sigma_mm / max(abs(float(np.mean(dg[keep]))), 1e-9)
+    fitted_sigma = math.sqrt(sig_stat2 + sig_off**2)
+    strength, strength_sigma = constrained_strength(fitted, fitted_sigma)
     g1 = multipath_response_mm(t1)
     g_typ = float(np.sqrt(np.mean(g1[ok] ** 2)))
-    # The model's misfit beyond the pixels' own noise (of the four averaged maps), shared by both positions.
-    # Counted only where it exceeds twice its own sampling error.
-    excess_var = float(np.mean(res**2) - np.mean(nv))
-    misfit = excess_var if excess_var > 2.0 * float(np.mean(res**2)) * math.sqrt(2.0 / x.size) else 0.0
-    if r < max(3.0 * r_sigma, min_strength):
-        # Not significant, or negative (a second return only lengthens the path: a negative fit is another
-        # error, not multipath): nothing is corrected; the estimate and its uncertainty go to the budget.
-        residual = math.sqrt((r * r + r_sigma * r_sigma) * g_typ**2 + misfit / 2.0)
-        return MultipathEstimate(r, r_sigma, residual, np.zeros(np.shape(m)), int(x.size), residual)
-    # The first-order model itself: the simulator's plates kept 10-20 % of the error after the correction.
-    model = model_fraction * abs(r) * g_typ
-    residual = math.sqrt((r_sigma * g_typ) ** 2 + misfit / 2.0 + model**2)
-    uncorrected = math.sqrt((r * r + r_sigma * r_sigma) * g_typ**2 + misfit / 2.0)
-    return MultipathEstimate(r, r_sigma, residual, np.where(ok, r * g1, 0.0), int(x.size), uncorrected)
+    # The misfit of m (differences of the two positions' errors) scaled to the position-1 path by G(t1) / dG.
+    lever = g_typ / max(float(np.sqrt(np.mean(dg[keep] ** 2))), 1e-9)
+    misfit = math.sqrt(_misfit_var(res, sub[3], keep, misfit_sigma_px)) * lever
+    residual = math.hypot(strength_sigma * g_typ, misfit)
+    uncorrected = math.hypot(math.hypot(strength, strength_sigma) * g_typ, misfit)
+    field = np.full(m.shape, strength)
+    if model == "linear" and fitted > 3.0 * fitted_sigma:
+        field = coef[0] + coef[1] * xy[0] + coef[2] * xy[1]
+    valid = np.asarray(rec.valid, bool)
+    region = np.isfinite(np.asarray(paths.path_mm)) & valid
+    gap = _gap_everywhere(t1, np.isfinite(t1) & valid, region, xy)
+    correction = np.where(np.isfinite(gap), multipath_error_mm(np.nan_to_num(gap), field), 0.0)
+    return MultipathEstimate(
+        strength=strength,
+        strength_sigma=strength_sigma,
+        residual_mm=residual,
+        correction_mm=correction,
+        n_px=int(keep.sum()),
+        uncorrected_mm=uncorrected,
+        fitted=fitted,
+        fitted_sigma=fitted_sigma,
+        model=model,
+        misfit_mm=misfit,
+    )
