@@ -51,14 +51,9 @@ from glassgauge.reconstruct import (
     reconstruct,
 )
 from glassgauge.reconstruct.budget import systematic_map, uncertainty_budget
-from glassgauge.reconstruct.corrections import (
-    CorrectionParams,
-    CorrectionReport,
-    correct_capture,
-    drift_offset_sigma_mm,
-)
+from glassgauge.reconstruct.corrections import CorrectionParams, CorrectionReport, correct_capture
 from glassgauge.reconstruct.index import index_thickness_sensitivity
-from glassgauge.reconstruct.multipath import MultipathEstimate, estimate_multipath, position_difference
+from glassgauge.reconstruct.multipath import correct_multipath
 from glassgauge.tof import sensor_wavelength_nm
 
 __all__ = [
@@ -532,8 +527,9 @@ def _solve(
         )
 
     rec = solve(result.paths)
-    # One pass: a second one, with the gaps of the corrected reconstruction, measured worse (0.59 -> 0.82 mm).
-    rec, unfilled, result = correct_multipath(solve, capture, rec, unfilled, result, corrections, params)
+    corr = CorrectionParams() if params.corrections is None else params.corrections
+    rec, unfilled, fixed = correct_multipath(solve, capture, rec, unfilled, result.paths, corrections, corr)
+    result = replace(result, paths=fixed)
     decision = choose_fill(rec, result.filled, params.solver.edge_jump_mm)
     if decision.action == "unfill":
         result = _fill(unfilled, holes, None, guide)
@@ -542,61 +538,6 @@ def _solve(
         result = _fill(unfilled, holes & ~decision.exclude, fill_params, guide)
         rec = solve(result.paths)
     return rec, result, (decision.note,) if decision.note else ()
-
-
-def correct_multipath(
-    solve: Callable[[LightPaths], Reconstruction],
-    capture: CaptureSet,
-    rec: Reconstruction,
-    unfilled: LightPaths,
-    result: FilledPaths,
-    corrections: CorrectionReport,
-    params: MeasureParams,
-) -> tuple[Reconstruction, LightPaths, FilledPaths]:
-    """Board-glass multipath (``reconstruct.multipath``): fit, correct, re-solve; the gap refined once.
-
-    The gap ``t_1`` comes from the reconstruction, which the uncorrected error
-    biases; the fit is repeated with the corrected reconstruction and solved
-    again when its correction moved by more than a fifth of its own uncertainty.
-    """
-    before = result.paths
-    inputs = (np.isfinite(np.asarray(unfilled.path_mm)), position_difference(capture, before))
-    mp = _multipath(capture, before, rec, corrections, params, inputs)
-    if mp is None or not np.any(mp.correction_mm):
-        return rec, unfilled, result
-    rec = solve(mp.apply(before))
-    again = _multipath(capture, before, rec, corrections, params, inputs)
-    if again is not None and float(np.max(np.abs(again.correction_mm - mp.correction_mm))) > 0.2 * again.residual_mm:
-        mp = again
-        rec = solve(mp.apply(before))
-    return rec, mp.apply(unfilled), replace(result, paths=mp.apply(before))
-
-
-def _multipath(
-    capture: CaptureSet,
-    paths: LightPaths,
-    rec: Reconstruction,
-    corrections: CorrectionReport,
-    params: MeasureParams,
-    inputs: tuple[Mask, tuple[F64, F64]],
-) -> MultipathEstimate | None:
-    """Board-glass multipath fit (measured pixels, position difference) when enabled; its residual to the budget."""
-    corr = CorrectionParams() if params.corrections is None else params.corrections
-    offset = drift_offset_sigma_mm(capture, corrections)
-    mp = estimate_multipath(capture, paths, rec, measured=inputs[0], difference=inputs[1], offset_sigma_mm=offset)
-    if mp is None:
-        corrections.notes.append("multipath not fitted (position not determined or too few pixels)")
-        return None
-    corrections.multipath_strength = mp.strength
-    corrections.multipath_strength_sigma = mp.strength_sigma
-    corrections.multipath_model = mp.model
-    if not corr.multipath:
-        # Not corrected: the fitted error itself (and its uncertainty) goes to the budget.
-        corrections.residual_path_mm["multipath"] = max(mp.uncorrected_mm, corrections.residual_path_mm["multipath"])
-        return None
-    corrections.residual_path_mm["multipath"] = mp.residual_mm
-    corrections.applied["multipath"] = bool(np.any(mp.correction_mm))
-    return mp
 
 
 def _residual_sigma_px(params: MeasureParams, width_px: int) -> float:

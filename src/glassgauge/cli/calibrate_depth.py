@@ -6,7 +6,11 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from glassgauge.camera import pixel_rays
+from glassgauge.capture import read_capture
 from glassgauge.errors import GlassgaugeError
+from glassgauge.reconstruct.depth import depth_stack_to_path
+from glassgauge.reconstruct.depth_curve import fit_depth_curve, write_depth_curve
 
 
 def register(subparsers: Any) -> None:
@@ -33,11 +37,6 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``glassgauge calibrate-depth``."""
-    from glassgauge.camera import pixel_rays
-    from glassgauge.capture import read_capture
-    from glassgauge.reconstruct.depth import depth_stack_to_path
-    from glassgauge.reconstruct.depth_curve import fit_depth_curve, write_depth_curve
-
     out = Path(args.out)
     if out.suffix.lower() != ".json":
         raise GlassgaugeError(f"--out: expected a .json file name, got {out}")

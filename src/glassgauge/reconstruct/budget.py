@@ -20,9 +20,12 @@ Terms (thickness mm, median over the measured pixels):
 - ``drift``, ``stage``, ``amplitude``, ``depth_curve``: what is left of each sensor
   systematic after :func:`glassgauge.reconstruct.corrections.correct_capture`
   (the error itself where its correction was off);
-- ``multipath``: the size of the position-dependent path error that the
-  excess path's disagreement between the board positions shows (estimated,
-  not corrected);
+- ``multipath``: after the board-glass multipath fit
+  (:mod:`glassgauge.reconstruct.multipath`), the strength's standard
+  uncertainty times the RMS of ``G(t_1)`` and the fit's misfit beyond the
+  noise (from its residuals); without a correction the fitted error itself;
+  without a fit (position not determined) the disagreement of the excess
+  path between the board positions;
 - ``wiggle_uncalibrated``: a stated prior on the wiggling slope when no depth
   curve was applied (``c_E * slope * E``), 0 without one.
 
@@ -34,10 +37,14 @@ quadrature so that coverage stays honest before correction too.
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+from glassgauge.reconstruct.closed_form import plate_closed_form_from_offsets
+from glassgauge.reconstruct.corrections import CorrectionReport
+from glassgauge.reconstruct.paths import LightPaths
+from glassgauge.reconstruct.result import Reconstruction
 
 __all__ = ["SYSTEMATIC_TERMS", "sensitivities", "systematic_map", "uncertainty_budget"]
 
@@ -47,7 +54,9 @@ F64 = NDArray[np.float64]
 SYSTEMATIC_TERMS = ("drift", "stage", "amplitude", "depth_curve", "wiggle_uncalibrated", "multipath")
 
 
-def sensitivities(paths: Any, valid: NDArray[np.bool_], n: float, n_group: float) -> tuple[float, float, float]:
+def sensitivities(
+    paths: LightPaths, valid: NDArray[np.bool_], n: float, n_group: float
+) -> tuple[float, float, float]:
     """Median ``|dT/dE|``, ``|dT/d delta|`` and excess path ``E`` over ``valid`` (plate closed form).
 
     Parameters
@@ -57,8 +66,6 @@ def sensitivities(paths: Any, valid: NDArray[np.bool_], n: float, n_group: float
     n, n_group : float
         Phase and group index.
     """
-    from glassgauge.reconstruct.closed_form import plate_closed_form_from_offsets
-
     v1 = np.asarray(paths.rays)[valid]
     b1 = np.asarray(paths.board1_mm)[valid]
     proj = np.einsum("...i,...i->...", b1, v1)
@@ -85,9 +92,9 @@ def sensitivities(paths: Any, valid: NDArray[np.bool_], n: float, n_group: float
 
 
 def uncertainty_budget(
-    paths: Any,
-    rec: Any,
-    report: Any,
+    paths: LightPaths,
+    rec: Reconstruction,
+    report: CorrectionReport | None,
     *,
     wiggle_slope_prior: float = 0.0,
 ) -> dict[str, float]:

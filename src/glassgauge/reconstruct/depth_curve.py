@@ -28,13 +28,13 @@ import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 
 from glassgauge.errors import GlassgaugeError
+from glassgauge.patterns.board import fit_plane_robust
 
 __all__ = ["DEPTH_CURVE_FORMAT", "DepthCurve", "fit_depth_curve", "read_depth_curve", "write_depth_curve"]
 
@@ -102,7 +102,7 @@ class DepthCurve:
             inside = np.isfinite(d) & (d >= lo) & (d <= hi)
         return np.where(inside, np.interp(np.nan_to_num(d, nan=lo), self.distance_mm, grad), np.nan)
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         """Plain-JSON form (the file's content)."""
         return {
             "format": DEPTH_CURVE_FORMAT,
@@ -199,8 +199,6 @@ def fit_depth_curve(
     -------
     DepthCurve
     """
-    from glassgauge.patterns.board import fit_plane_robust
-
     v = np.asarray(rays, dtype=np.float64)
     maps = [np.asarray(p, dtype=np.float64) for p in paths_mm]
     stages = np.asarray(stage_mm, dtype=np.float64)

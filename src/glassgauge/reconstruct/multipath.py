@@ -40,6 +40,7 @@ covers it, never a confident negative one).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -50,6 +51,7 @@ from glassgauge import tof
 from glassgauge.camera import undistort_normalized
 from glassgauge.capture import CaptureSet, Condition
 from glassgauge.patterns.board import fit_plane_robust
+from glassgauge.reconstruct.corrections import CorrectionParams, CorrectionReport, drift_offset_sigma_mm
 from glassgauge.reconstruct.depth import depth_stack_to_path
 from glassgauge.reconstruct.paths import LightPaths
 from glassgauge.reconstruct.result import Reconstruction
@@ -57,6 +59,7 @@ from glassgauge.reconstruct.result import Reconstruction
 __all__ = [
     "MultipathEstimate",
     "constrained_strength",
+    "correct_multipath",
     "estimate_multipath",
     "multipath_error_mm",
     "multipath_response_mm",
@@ -398,3 +401,79 @@ def estimate_multipath(
         model=model,
         misfit_mm=misfit,
     )
+
+
+def correct_multipath(
+    solve: Callable[[LightPaths], Reconstruction],
+    capture: CaptureSet,
+    rec: Reconstruction,
+    unfilled: LightPaths,
+    paths: LightPaths,
+    report: CorrectionReport,
+    params: CorrectionParams,
+) -> tuple[Reconstruction, LightPaths, LightPaths]:
+    """Fit the board-glass multipath, correct both sets of light paths and solve again; the gap refined once.
+
+    The gap ``t_1`` comes from the reconstruction, which the uncorrected error
+    biases: the fit is repeated with the corrected reconstruction and solved
+    again when its correction moved by more than a fifth of its own
+    uncertainty. The report gets the strength, its uncertainty, the model and
+    the path uncertainty left (``residual_path_mm["multipath"]``; the fitted
+    error itself where ``params.multipath`` is off).
+
+    Parameters
+    ----------
+    solve : callable
+        Light paths -> reconstruction (the measurement's solver settings).
+    capture : CaptureSet
+        The sensor-corrected capture.
+    rec : Reconstruction
+        The solve of ``paths``.
+    unfilled, paths : LightPaths
+        The light paths before and after the hole fill.
+    report : CorrectionReport
+        Updated in place.
+    params : CorrectionParams
+
+    Returns
+    -------
+    (Reconstruction, LightPaths, LightPaths)
+        The final solve and the corrected ``unfilled`` and ``paths``.
+    """
+    inputs = (np.isfinite(np.asarray(unfilled.path_mm)), position_difference(capture, paths))
+    mp = _fit_into_report(capture, paths, rec, report, params, inputs)
+    if mp is None or not np.any(mp.correction_mm):
+        return rec, unfilled, paths
+    rec = solve(mp.apply(paths))
+    again = _fit_into_report(capture, paths, rec, report, params, inputs)
+    if again is not None and float(np.max(np.abs(again.correction_mm - mp.correction_mm))) > 0.2 * again.residual_mm:
+        mp = again
+        rec = solve(mp.apply(paths))
+    return rec, mp.apply(unfilled), mp.apply(paths)
+
+
+def _fit_into_report(
+    capture: CaptureSet,
+    paths: LightPaths,
+    rec: Reconstruction,
+    report: CorrectionReport,
+    params: CorrectionParams,
+    inputs: tuple[Mask, tuple[F64, F64]],
+) -> MultipathEstimate | None:
+    """:func:`estimate_multipath` with what it found written to the report; None where nothing is to be applied."""
+    offset = drift_offset_sigma_mm(capture, report)
+    mp = estimate_multipath(capture, paths, rec, measured=inputs[0], difference=inputs[1], offset_sigma_mm=offset)
+    if mp is None:
+        if not any(note.startswith("multipath not fitted") for note in report.notes):
+            report.notes.append("multipath not fitted (position not determined or too few pixels)")
+        return None
+    report.multipath_strength = mp.strength
+    report.multipath_strength_sigma = mp.strength_sigma
+    report.multipath_model = mp.model
+    if not params.multipath:
+        # Not corrected: the fitted error itself (and its uncertainty) goes to the budget.
+        report.residual_path_mm["multipath"] = max(mp.uncorrected_mm, report.residual_path_mm.get("multipath", 0.0))
+        return None
+    report.residual_path_mm["multipath"] = mp.residual_mm
+    report.applied["multipath"] = bool(np.any(mp.correction_mm))
+    return mp
