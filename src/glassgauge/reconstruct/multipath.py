@@ -268,6 +268,30 @@ def _fit_strength(
     return coef, cov, name, res
 
 
+def _block_jackknife_var(sub: tuple[F64, F64, F64, F64, tuple[F64, F64]], keep: Mask, n_blocks: int = 4) -> float:
+    """Block-jackknife variance of the constant strength over ``n_blocks`` x ``n_blocks`` image tiles.
+
+    Neighbouring pixels share errors the frame spread does not show (mixed
+    pixels along the rims, the fill's edges, the reference's smoothing); leaving
+    out one tile at a time shows them.
+    """
+    t1, sep, m, var, _ = sub
+    rows, cols = np.nonzero(keep)
+    tile = (rows * n_blocks // keep.shape[0]) * n_blocks + cols * n_blocks // keep.shape[1]
+    x = multipath_response_mm(t1 + sep) - multipath_response_mm(t1)
+    w = 1.0 / var
+    values = []
+    for b in np.unique(tile):
+        out = tile != b
+        if out.sum() < 10 or out.all():
+            continue
+        values.append(float(np.sum(w[out] * x[out] * m[out]) / np.sum(w[out] * x[out] ** 2)))
+    if len(values) < 3:
+        return 0.0
+    vals = np.asarray(values)
+    return float((len(vals) - 1) / len(vals) * np.sum((vals - vals.mean()) ** 2))
+
+
 def _misfit_var(res: F64, var: F64, ok: Mask, sigma_px: float) -> float:
     """Variance of the smoothed residual field beyond what its noise gives (0 when not above it)."""
     vals = np.zeros(ok.shape)
@@ -370,7 +394,8 @@ def estimate_multipath(
     coef, cov, model, res = _fit_strength(*sub)
     mean_basis = np.array([1.0, float(np.mean(sub[4][0])), float(np.mean(sub[4][1]))])[: coef.size]
     fitted = float(mean_basis @ coef)
-    sig_stat2 = float(mean_basis @ cov @ mean_basis)
+    jackknife = _block_jackknife_var(sub, keep) if model == "constant" else 0.0
+    sig_stat2 = max(float(mean_basis @ cov @ mean_basis), jackknife)
     # A common offset between the positions' object paths looks like r times the mean of dG.
     sig_off = offset_sigma_mm / max(abs(float(np.mean(dg[keep]))), 1e-9)
     fitted_sigma = math.sqrt(sig_stat2 + sig_off**2)

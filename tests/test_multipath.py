@@ -1,0 +1,159 @@
+"""Board-glass multipath: the exact model, the r >= 0 estimate and its coverage, the fit on simulated captures."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from functools import cache
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from glassgauge import tof
+from glassgauge.camera import Intrinsics
+from glassgauge.capture import CaptureSet
+from glassgauge.metrics import thickness_error_stats
+from glassgauge.patterns.spec import BoardPatternSpec
+from glassgauge.pipeline import MeasureParams, measure
+from glassgauge.reconstruct.corrections import CorrectionParams
+from glassgauge.reconstruct.depth import depth_stack_to_path, prepare_depth
+from glassgauge.reconstruct.multipath import (
+    constrained_strength,
+    multipath_error_mm,
+    multipath_response_mm,
+    truncated_normal_moments,
+)
+from glassgauge.reconstruct.recordings import RecordingPaths
+from glassgauge.simulate import SensorSpec, builtin_scene, simulate_capture
+
+SMALL_CAMERA = Intrinsics(width=128, height=106, fx=150.0, fy=150.0, cx=63.5, cy=52.5)
+C_MM_PER_S = 299_792_458_000.0
+
+
+@cache
+def small_capture(gain: float) -> CaptureSet:
+    base = builtin_scene("plate30")
+    scene = replace(
+        base,
+        sensor=SensorSpec(intrinsics=SMALL_CAMERA, supersample=1, lens_blur_sigma_px=0.5),
+        board=BoardPatternSpec(bits_x=6, bits_y=6, phase_steps=4),
+        n_frames=8,
+        noise=replace(base.noise, multipath_gain=gain),
+    )
+    return simulate_capture(scene, seed=6)
+
+
+def test_exact_model_is_the_phasor_sum_and_first_order_is_g():
+    gap = np.linspace(0.0, 900.0, 181)
+    r = 0.02
+    expected = np.zeros_like(gap)
+    prof = tof.KINECT_V2_TOF
+    for f, w in zip(prof.freqs_hz, prof.weights, strict=True):
+        scale = C_MM_PER_S / (4 * math.pi * f)
+        # Direct return of unit amplitude plus one delayed by the gap: the phase of the sum.
+        phasor = 1.0 + r * np.exp(1j * gap / scale)
+        expected += w * scale * np.angle(phasor)
+    np.testing.assert_allclose(multipath_error_mm(gap, r), expected, atol=1e-9)
+    small = multipath_error_mm(gap, 1e-5) / 1e-5
+    np.testing.assert_allclose(small, multipath_response_mm(gap), atol=1e-2)
+    # Second order: |eps - r G| <= r^2 sum w s / 2 (the atan2 series).
+    bound = r * r * sum(w * C_MM_PER_S / (4 * math.pi * f) for f, w in zip(prof.freqs_hz, prof.weights, strict=True))
+    assert np.max(np.abs(multipath_error_mm(gap, r) - r * multipath_response_mm(gap))) <= bound / 2 + 1e-9
+
+
+@pytest.mark.parametrize("mean", [-3.0, -0.5, 0.0, 1.0, 4.0])
+def test_truncated_normal_moments_match_scipy(mean: float):
+    sigma = 0.7
+    mu, s = truncated_normal_moments(mean, sigma)
+    ref = stats.truncnorm((0.0 - mean) / sigma, np.inf, loc=mean, scale=sigma)
+    assert mu == pytest.approx(float(ref.mean()), rel=1e-6)
+    assert s == pytest.approx(float(ref.std()), rel=1e-6)
+
+
+def test_constrained_strength_limits_and_far_tail():
+    assert constrained_strength(5.0, 1.0) == pytest.approx((5.0, 1.0), rel=1e-5)
+    value, u = constrained_strength(-2.0, 1.0)
+    assert value == 0.0 and 0.0 < u < 1.0
+    # Far in the tail the posterior stays finite (no 0/0 of the normal's tail).
+    value, u = constrained_strength(-60.0, 1.0)
+    assert value == 0.0 and 0.0 < u < 0.1
+
+
+@pytest.mark.parametrize("true_r", [0.0, 0.5, 3.0])
+def test_constrained_strength_covers_the_true_strength(true_r: float):
+    rng = np.random.default_rng(11)
+    fits = rng.normal(true_r, 1.0, 4000)
+    hits = []
+    for fit in fits:
+        value, u = constrained_strength(float(fit), 1.0)
+        hits.append(abs(value - true_r) <= 1.96 * u)
+    assert 0.93 <= float(np.mean(hits)) <= 0.995
+
+
+def test_prepare_depth_float32_matches_float64():
+    rng = np.random.default_rng(2)
+    stack = (1000.0 + rng.normal(0.0, 0.5, (12, 20, 30))).astype(np.float32)
+    stack[3, 4, 5] = 0.0
+    stack[7, 1, 2] = np.nan
+    stack[:, 0, 0] = 0.0
+    m32, s32, c32 = prepare_depth(stack)
+    m64, s64, c64 = prepare_depth(stack.astype(np.float64))
+    np.testing.assert_array_equal(c32, c64)
+    np.testing.assert_allclose(m32, m64, atol=1e-6, equal_nan=True)
+    np.testing.assert_allclose(s32, s64, rtol=1e-4, equal_nan=True)
+    assert np.isnan(m32[0, 0]) and c32[4, 5] == 11
+
+
+def test_recording_paths_mean_and_shift_match_the_frames():
+    cap = small_capture(0.0)
+    work = RecordingPaths(cap)
+    np.testing.assert_allclose(
+        work.mean(0, "object"), depth_stack_to_path(cap.positions[0].object.depth_mm, cap.sensor)[0], atol=1e-6
+    )
+    shift = np.full(cap.sensor.shape, 0.25)
+    work.add_shift(1, "reference", shift)
+    shifted = work.corrected()
+    before = depth_stack_to_path(cap.positions[1].reference.depth_mm, cap.sensor)[0]
+    after = depth_stack_to_path(shifted.positions[1].reference.depth_mm, cap.sensor)[0]
+    ok = np.isfinite(before)
+    assert ok.mean() > 0.5
+    np.testing.assert_allclose((after - before)[ok], 0.25, atol=1e-3)
+    np.testing.assert_allclose(work.mean(1, "reference")[ok], after[ok], atol=1e-3)
+    assert shifted.positions[0].object is cap.positions[0].object
+
+
+def _measure(cap: CaptureSet, multipath: bool) -> tuple[dict[str, float], dict[str, object], dict[str, float]]:
+    m = measure(cap, MeasureParams(corrections=CorrectionParams(multipath=multipath)))
+    truth = cap.ground_truth
+    assert truth is not None
+    region = np.asarray(truth.masks["object"], bool) & m.valid
+    return thickness_error_stats(m.thickness_mm, truth.thickness_mm, region), m.sensor_corrections, m.uncertainty_budget
+
+
+def test_fit_recovers_a_one_percent_return_and_removes_its_bias():
+    gain = 0.3
+    cap = small_capture(gain)
+    n = builtin_scene("plate30").material.n
+    # The simulator's return: gain x back-surface Fresnel reflectance (normal incidence) x board albedo.
+    true_r = gain * ((n - 1) / (n + 1)) ** 2 * builtin_scene("plate30").radiometry.board_white
+    on, report, budget = _measure(cap, True)
+    off, _, budget_off = _measure(cap, False)
+    r, u = float(report["multipath_strength"]), float(report["multipath_strength_sigma"])
+    assert report["applied"]["multipath"]  # type: ignore[index]
+    assert abs(r - true_r) <= 3.0 * u + 2e-4
+    assert abs(off["bias_mm"]) > 2.0
+    assert abs(on["bias_mm"]) < 0.1 * abs(off["bias_mm"])
+    # Before correction the uncertainty holds the fitted error; after it, far less.
+    assert budget_off["multipath"] > 1.0 > budget["multipath"]
+
+
+def test_no_correction_invented_on_an_ideal_capture():
+    cap = small_capture(0.0)
+    on, report, budget = _measure(cap, True)
+    off, _, _ = _measure(cap, False)
+    r, u = float(report["multipath_strength"]), float(report["multipath_strength_sigma"])
+    assert r >= 0.0
+    assert r <= 3.0 * u
+    # What it applied moves the thickness by less than the uncertainty it states for it.
+    assert abs(on["bias_mm"] - off["bias_mm"]) <= 1.96 * budget["multipath"] + 1e-6
