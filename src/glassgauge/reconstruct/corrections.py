@@ -62,6 +62,7 @@ __all__ = [
 ]
 
 F64 = NDArray[np.float64]
+F32 = NDArray[np.float32]
 Mask = NDArray[np.bool_]
 
 
@@ -318,13 +319,18 @@ def _resolve_curve(capture: CaptureSet, params: CorrectionParams, base_dir: Path
 
 def _apply_curve(capture: CaptureSet, curve: DepthCurve, to_depth: F64) -> CaptureSet:
     """Every depth frame (dark-pattern frames too) corrected as ``d - w(d)``."""
+    sensor = capture.sensor
+    linear = sensor.baseline_corrected or sensor.emitter_baseline_mm == 0.0
+
+    def shift(stack: F32) -> F64:
+        # Without an emitter offset the path is the depth times a per-pixel factor (no undistortion per stack).
+        with np.errstate(invalid="ignore"):
+            path = np.where(stack > 0, stack * to_depth, np.nan) if linear else depth_to_path_mm(stack, sensor)
+        return np.nan_to_num(-curve.correction_mm(path))
 
     def corrected(cond: Condition) -> Condition:
-        path = depth_to_path_mm(cond.depth_mm, capture.sensor)
-        dark_shift = None
-        if cond.depth_dark_mm is not None:
-            dark_shift = np.nan_to_num(-curve.correction_mm(depth_to_path_mm(cond.depth_dark_mm, capture.sensor)))
-        return shift_condition(cond, np.nan_to_num(-curve.correction_mm(path)), to_depth, dark_shift)
+        dark = None if cond.depth_dark_mm is None else shift(cond.depth_dark_mm)
+        return shift_condition(cond, shift(cond.depth_mm), to_depth, dark)
 
     new = [replace(pos, reference=corrected(pos.reference), object=corrected(pos.object)) for pos in capture.positions]
     return replace(capture, positions=new)
