@@ -29,12 +29,9 @@ one is kept only when it lowers the BIC. Since ``G(t_K) - G(t_1)`` is almost
 the same at every pixel, a residual offset between the two positions' object
 recordings (the drift fits' standard errors) is indistinguishable from ``r``:
 its standard uncertainty enters ``u(r)``. A second return only lengthens a
-path, so ``r >= 0``: the least-squares likelihood truncated to ``r >= 0`` is
-the posterior; its mode ``max(r_fit, 0)`` is applied, with the root-mean-square
-distance of the posterior from it as the standard uncertainty (for a clearly
-positive fit the least-squares value and its standard error; on a capture
-without multipath nothing or a small correction with an uncertainty that
-covers it, never a confident negative one).
+path, so ``r >= 0``; a fit below three standard errors is not applied (the
+data say ``r = 0 +- u(r)``), one above is, with the standard deviation of its
+posterior truncated to ``r >= 0`` (:func:`constrained_strength`).
 """
 
 from __future__ import annotations
@@ -111,18 +108,21 @@ def truncated_normal_moments(mean: float, sigma: float) -> tuple[float, float]:
     return mean + sigma * lam, sigma * math.sqrt(max(var, 0.0))
 
 
-def constrained_strength(fitted: float, sigma: float) -> tuple[float, float]:
-    """The strength applied, ``max(fitted, 0)``, and its root-mean-square error under the ``r >= 0`` posterior.
+def constrained_strength(fitted: float, sigma: float, min_significance: float = 3.0) -> tuple[float, float]:
+    """The strength applied and its standard uncertainty, from a fit ``fitted +- sigma`` and ``r >= 0``.
 
-    The likelihood ``N(fitted, sigma^2)`` with the physical bound ``r >= 0``
-    gives a truncated-normal posterior (mean ``mu``, deviation ``s``,
-    :func:`truncated_normal_moments`); its mode ``max(fitted, 0)`` is applied,
-    and ``sqrt(s^2 + (mu - mode)^2)`` is the standard uncertainty of that
-    choice (``sigma`` for a clearly positive fit, about ``0.6 sigma`` at 0).
+    Below ``min_significance`` standard errors the data do not show a return:
+    nothing is applied and ``sigma`` is the uncertainty of that 0 (the fit
+    says ``r = 0 +- sigma`` as well as it says anything). Above it the
+    likelihood ``N(fitted, sigma^2)`` with the physical bound ``r >= 0`` gives
+    a truncated-normal posterior (mean ``mu``, deviation ``s``,
+    :func:`truncated_normal_moments`); its mode ``fitted`` is applied with
+    ``sqrt(s^2 + (mu - fitted)^2)`` (about ``sigma``).
     """
-    mode = max(fitted, 0.0)
+    if not fitted > min_significance * sigma:
+        return 0.0, sigma
     mu, s = truncated_normal_moments(fitted, sigma)
-    return mode, math.hypot(s, mu - mode)
+    return fitted, math.hypot(s, mu - fitted)
 
 
 @dataclass(frozen=True)
@@ -402,9 +402,10 @@ def estimate_multipath(
     strength, strength_sigma = constrained_strength(fitted, fitted_sigma)
     g1 = multipath_response_mm(t1)
     g_typ = float(np.sqrt(np.mean(g1[ok] ** 2)))
-    # The misfit of m (differences of the two positions' errors) scaled to the position-1 path by G(t1) / dG.
+    # The misfit of m (differences of the two positions' errors): where a return is applied, a varying
+    # strength, carried to the position-1 path by G(t1) / dG; where none is, half its variance (one position's).
     lever = g_typ / max(float(np.sqrt(np.mean(dg[keep] ** 2))), 1e-9)
-    misfit = math.sqrt(_misfit_var(res, sub[3], keep, misfit_sigma_px)) * lever
+    misfit = math.sqrt(_misfit_var(res, sub[3], keep, misfit_sigma_px)) * (lever if strength > 0 else math.sqrt(0.5))
     residual = math.hypot(strength_sigma * g_typ, misfit)
     uncorrected = math.hypot(math.hypot(strength, strength_sigma) * g_typ, misfit)
     field = np.full(m.shape, strength)
