@@ -72,6 +72,7 @@ def test_truncated_normal_moments_match_scipy(mean: float):
 
 
 def test_constrained_strength_limits_and_far_tail():
+    assert constrained_strength(2e-4, 1e-6) == (0.0, pytest.approx(math.hypot(2e-4, 1e-6)))
     value, u = constrained_strength(5.0, 1.0)
     assert value == 5.0 and u == pytest.approx(1.0, rel=1e-4)
     assert constrained_strength(2.9, 1.0) == (0.0, 1.0)

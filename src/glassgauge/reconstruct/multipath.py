@@ -108,7 +108,9 @@ def truncated_normal_moments(mean: float, sigma: float) -> tuple[float, float]:
     return mean + sigma * lam, sigma * math.sqrt(max(var, 0.0))
 
 
-def constrained_strength(fitted: float, sigma: float, min_significance: float = 3.0) -> tuple[float, float]:
+def constrained_strength(
+    fitted: float, sigma: float, min_significance: float = 3.0, min_strength: float = 3e-4
+) -> tuple[float, float]:
     """The strength applied and its standard uncertainty, from a fit ``fitted +- sigma`` and ``r >= 0``.
 
     Below ``min_significance`` standard errors the data do not show a return:
@@ -117,10 +119,15 @@ def constrained_strength(fitted: float, sigma: float, min_significance: float = 
     likelihood ``N(fitted, sigma^2)`` with the physical bound ``r >= 0`` gives
     a truncated-normal posterior (mean ``mu``, deviation ``s``,
     :func:`truncated_normal_moments`); its mode ``fitted`` is applied with
-    ``sqrt(s^2 + (mu - fitted)^2)`` (about ``sigma``).
+    ``sqrt(s^2 + (mu - fitted)^2)`` (about ``sigma``). A significant fit below
+    ``min_strength`` (0.03 %: on noise-free captures a model's own geometric
+    misfit reaches 1-2e-4) is not applied either; the fit itself then enters
+    the uncertainty, ``sqrt(fitted^2 + sigma^2)``.
     """
     if not fitted > min_significance * sigma:
         return 0.0, sigma
+    if fitted < min_strength:
+        return 0.0, math.hypot(fitted, sigma)
     mu, s = truncated_normal_moments(fitted, sigma)
     return fitted, math.hypot(s, mu - fitted)
 
@@ -409,7 +416,7 @@ def estimate_multipath(
     residual = math.hypot(strength_sigma * g_typ, misfit)
     uncorrected = math.hypot(math.hypot(strength, strength_sigma) * g_typ, misfit)
     field = np.full(m.shape, strength)
-    if model == "linear" and fitted > 3.0 * fitted_sigma:
+    if model == "linear" and strength > 0:
         field = coef[0] + coef[1] * xy[0] + coef[2] * xy[1]
     valid = np.asarray(rec.valid, bool)
     region = np.isfinite(np.asarray(paths.path_mm)) & valid
