@@ -58,7 +58,7 @@ from glassgauge.reconstruct.corrections import CorrectionParams, CorrectionRepor
 from glassgauge.reconstruct.fill import FillDecision, choose_fill
 from glassgauge.reconstruct.holes import SPECULAR_DILATE_PX_AT_512, find_holes, glare_mask, white_ir
 from glassgauge.reconstruct.index import IndexChoice, choose_indices, index_term
-from glassgauge.reconstruct.multipath import MultipathEstimate, estimate_multipath
+from glassgauge.reconstruct.multipath import correct_multipath
 
 __all__ = [
     "DEFAULT_PATCHER",
@@ -402,12 +402,9 @@ def _solve(
         )
 
     rec = solve(result.paths)
-    # One pass: a second one, with the gaps of the corrected reconstruction, measured worse (0.59 -> 0.82 mm).
-    mp = _multipath(capture, result.paths, rec, corrections, params)
-    if mp is not None:
-        unfilled = mp.apply(unfilled)
-        result = replace(result, paths=mp.apply(result.paths))
-        rec = solve(result.paths)
+    corr = CorrectionParams() if params.corrections is None else params.corrections
+    rec, unfilled, fixed = correct_multipath(solve, capture, rec, unfilled, result.paths, corrections, corr)
+    result = replace(result, paths=fixed)
     decision = choose_fill(rec, result.filled, params.solver.edge_jump_mm)
     if decision.action == "unfill":
         result = _fill(unfilled, holes, None, guide)
@@ -416,25 +413,6 @@ def _solve(
         result = _fill(unfilled, holes & ~decision.exclude, fill_params, guide)
         rec = solve(result.paths)
     return rec, result, (decision.note,) if decision.note else ()
-
-
-def _multipath(
-    capture: CaptureSet, paths: LightPaths, rec: Reconstruction, corrections: CorrectionReport, params: MeasureParams
-) -> MultipathEstimate | None:
-    """Board-glass multipath fit (``reconstruct.multipath``) when enabled; its residual goes to the budget."""
-    corr = CorrectionParams() if params.corrections is None else params.corrections
-    mp = estimate_multipath(capture, paths, rec)
-    if mp is None:
-        corrections.notes.append("multipath not fitted (position not determined or too few pixels)")
-        return None
-    corrections.multipath_strength = mp.strength
-    if not corr.multipath:
-        # Not corrected: the fitted error itself (and its uncertainty) goes to the budget.
-        corrections.residual_path_mm["multipath"] = max(mp.uncorrected_mm, corrections.residual_path_mm["multipath"])
-        return None
-    corrections.residual_path_mm["multipath"] = mp.residual_mm
-    corrections.applied["multipath"] = bool(np.any(mp.correction_mm))
-    return mp
 
 
 def _residual_sigma_px(params: MeasureParams, width_px: int) -> float:
