@@ -38,13 +38,15 @@ errors simulate bit-identically to before.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
 from glassgauge.errors import GlassgaugeError
+from glassgauge.simulate.specs import BoardPlacement
 
 if TYPE_CHECKING:
     from glassgauge.simulate.scene import Scene
@@ -159,19 +161,20 @@ class SensorErrors:
         """``k`` of the amplitude offset ``k ln(a_ref / a)``, mm per e-fold of amplitude."""
         return self.amplitude_offset_mm / math.log(_WHITE / _BLACK)
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         """Plain-JSON form."""
         return {name: getattr(self, name) for name in self.__dataclass_fields__}
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> SensorErrors:
+    def from_dict(cls, data: dict[str, object]) -> SensorErrors:
         """Inverse of :meth:`to_dict`."""
         if not isinstance(data, dict):
             raise GlassgaugeError(f"sensor_errors: expected an object, got {type(data).__name__}")
         unknown = sorted(set(data) - set(cls.__dataclass_fields__))
         if unknown:
             raise GlassgaugeError(f"sensor_errors: unknown fields {unknown}")
-        return cls(**data)
+        # __post_init__ checks every value's type and range.
+        return cls(**cast("dict[str, Any]", data))
 
 
 def recording_times_s(errors: SensorErrors, n_positions: int) -> F64:
@@ -265,7 +268,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
-def apply_preset(scene: Scene, name: str, **overrides: Any) -> Scene:
+def apply_preset(scene: Scene, name: str, **overrides: object) -> Scene:
     """A copy of ``scene`` with the sensor errors of preset ``name`` (:data:`PRESETS`).
 
     ``overrides`` replace single :class:`SensorErrors` fields (e.g.
@@ -283,14 +286,12 @@ def effective_multipath_gain(errors: SensorErrors, gain: float) -> float:
     return gain * errors.retro_multipath_factor if errors.retroreflective_board else gain
 
 
-def sweep_scene(scene: Scene, stage_mm: Any, *, start_mm: float = 700.0) -> Scene:
+def sweep_scene(scene: Scene, stage_mm: Iterable[float], *, start_mm: float = 700.0) -> Scene:
     """The bare board of ``scene`` on a translation stage, one position per reading of ``stage_mm``.
 
     The board faces the camera at ``start_mm + s`` for every reading ``s``
     (no object, no mount): the input of ``glassgauge calibrate-depth``.
     """
-    from glassgauge.simulate.scene import BoardPlacement
-
     stages = [float(s) for s in stage_mm]
     if len(stages) < 3:
         raise GlassgaugeError(f"stage_mm: expected at least 3 readings, got {len(stages)}")
