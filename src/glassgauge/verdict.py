@@ -68,7 +68,7 @@ def _measured(summary: Mapping[str, Any]) -> bool:
     return isinstance(mean, int | float) and not isinstance(mean, bool) and math.isfinite(mean)
 
 
-def decide_verdict(summary: Mapping[str, Any]) -> VerdictResult:
+def decide_verdict(summary: Mapping[str, object]) -> VerdictResult:
     """Decide the verdict of one measurement from its summary.
 
     Parameters
