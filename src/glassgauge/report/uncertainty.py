@@ -14,8 +14,11 @@ which depends on the correlation ``r_ij`` between pixels. Two parts:
   ``u_noise^2 = mean(u_i^2) / N_eff``;
 - the part common to every pixel does not average: an estimated refractive
   index with standard uncertainty ``u(n_g)`` scales every thickness by the
-  same factor, ``u_common = |t| u(n_g) / (n_g - 1)`` (``t ~ E / (n_g - 1)``
-  for the excess optical path ``E``).
+  same factor, ``|t| u(n_g) / (n_g - 1)`` (``t ~ E / (n_g - 1)`` for the
+  excess optical path ``E``); and the sensor systematics of the uncertainty
+  budget (drift, stage, amplitude, depth curve, wiggling, multipath, the
+  board calibration's in-plane error) shift every pixel alike, so they enter
+  ``u_common`` in full, and leave the noise part (they are in each ``u_i``).
 
 ``u(t) = sqrt(u_noise^2 + u_common^2)`` and ``U = k u`` with ``k = 2``
 (about 95 % for a normal distribution). The statement leaves out what the
@@ -28,12 +31,14 @@ of the ``u_i``, is given next to it.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
 from glassgauge.errors import GlassgaugeError
 from glassgauge.measurement import Measurement
+from glassgauge.reconstruct.budget import SYSTEMATIC_TERMS
 
 __all__ = ["COVERAGE_FACTOR", "RECONSTRUCTION_WINDOW_PX", "MeanUncertainty", "mean_uncertainty"]
 
@@ -86,6 +91,18 @@ class MeanUncertainty:
     k: float = COVERAGE_FACTOR
 
 
+def _common_systematics(budget: Mapping[str, float] | None) -> tuple[float, float]:
+    """The budget's systematic terms held in every pixel's ``u_i`` and all common ones (with ``position``), mm."""
+    if not budget:
+        return 0.0, 0.0
+
+    def rss(names: tuple[str, ...]) -> float:
+        values = [float(budget.get(k, 0.0)) for k in names]
+        return math.sqrt(sum(v * v for v in values if math.isfinite(v)))
+
+    return rss(SYSTEMATIC_TERMS), rss((*SYSTEMATIC_TERMS, "position"))
+
+
 def mean_uncertainty(m: Measurement, *, window_px: int | None = None, k: float = COVERAGE_FACTOR) -> MeanUncertainty:
     """Mean thickness with its expanded uncertainty (module docstring).
 
@@ -120,8 +137,10 @@ def mean_uncertainty(m: Measurement, *, window_px: int | None = None, k: float =
         return MeanUncertainty(mean, nan, nan, nan, nan, nan, nan, nan, n, nan, w, k)
     mean = float(t.mean())
     n_eff = max(1.0, n / float(w * w))
-    u_noise = float(np.sqrt(np.mean(u**2) / n_eff))
-    u_common = abs(mean) * float(m.n_std) / (m.group_index - 1.0) if m.n_std else 0.0
+    u_index = abs(mean) * float(m.n_std) / (m.group_index - 1.0) if m.n_std else 0.0
+    in_pixels, u_system = _common_systematics(m.uncertainty_budget)
+    u_noise = float(np.sqrt(np.mean(np.maximum(u**2 - in_pixels**2, 0.0)) / n_eff))
+    u_common = math.hypot(u_index, u_system)
     u_c = math.hypot(u_noise, u_common)
     return MeanUncertainty(
         mean_mm=mean,
