@@ -145,7 +145,7 @@ def _measured_front(
         start_range_mm=start_range, start_normal=start_normal,
     )
     std, bounded, shift, ends = cue.std_mm, False, None, (float("nan"), float("nan"))
-    cons = FrontConstraints()
+    cons, target_full = FrontConstraints(), float("nan")
     if cue.external:
         cons = cue.constraints(None, mask, params)
     else:
@@ -162,10 +162,16 @@ def _measured_front(
         # The profile's mean is over the coarse pixels: carry it to the full grid's pixels.
         s_full = upsample(s, float(coarse), mask.shape)
         target_full = float(np.mean(s_full[mask & np.isfinite(s_full)]))
+        if bounded and not ends[0] <= target_full <= ends[1]:
+            # The profile's best left the physically possible interval: start at its middle instead.
+            mid = 0.5 * (ends[0] + ends[1])
+            s, target_full = s * (mid / target_full), mid
         # Determined: the data keep the position; bounded only: hold it at the profile's best.
         if bounded:
             cons = FrontConstraints(mode_mask=mask, mode_target_mm=target_full, mode_std_mm=std)
     s, iterations, fit = _coarse_to_fine(geo, s, coarse, n, n_group, params, cons, strides)
+    if not cue.external and bounded:
+        s = _within(s, mask, ends, target_full)
     if cue.touch_pass:
         s, it, fit = _coarse_to_fine(geo, s, 1, n, n_group, params, cue.constraints(s, mask, params), [1])
         iterations += it
@@ -175,6 +181,22 @@ def _measured_front(
         s, iterations, fit.converged, std, bounded, mode_curvature=fit.mode_curvature, start_spread_mm=spread,
         thickness_shift_mm=shift, range_mm=None if shift is None else ends,
     )
+
+
+def _within(s: F64, mask: Mask, ends: tuple[float, float], best_mm: float) -> F64:
+    """``s`` moved along the mode to the profile's best mean range where the fit left the feasible interval.
+
+    Held only weakly (the position is not determined), the optimiser can run
+    the front off along the mode, where no pixel keeps a physical path; the
+    interval's ends already bound the thickness uncertainty, so the front
+    returns to the profile's best.
+    """
+    sel = mask & np.isfinite(s)
+    mean = float(np.mean(s[sel])) if sel.any() else float("nan")
+    lo, hi = ends
+    if np.isfinite(mean) and lo <= mean <= hi:
+        return s
+    return s * (best_mm / mean) if np.isfinite(mean) and mean > 0 and np.isfinite(best_mm) else s
 
 
 def feasible_range(geo: FrontGeometry, s: F64, n_group: float) -> tuple[float, float]:
@@ -361,7 +383,10 @@ def position_thickness_sigma(
     gives the sigma as in :func:`_spread`, about ``reference_mm`` (the
     thickness reported; default the measured model's at ``s``).
     """
-    mean = float(np.nanmean(s[mask]))
+    sel = mask & np.isfinite(s)
+    if not sel.any():
+        return np.full(s.shape, np.nan)
+    mean = float(np.mean(s[sel]))
     if ends_mm is None:
         if not np.isfinite(std_mm) or std_mm <= 0:
             return np.zeros(s.shape)
