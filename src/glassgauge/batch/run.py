@@ -28,16 +28,14 @@ import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+
+from distributed import Client, LocalCluster, as_completed
 
 from glassgauge.batch.report import render_batch_report
 from glassgauge.batch.table import results_rows, write_results
 from glassgauge.batch.worker import measure_capture
 from glassgauge.errors import GlassgaugeError
 from glassgauge.pipeline import MeasureParams
-
-if TYPE_CHECKING:  # distributed is imported when a batch starts: it takes seconds
-    from distributed import Client, LocalCluster
 
 __all__ = ["STATE_FILE", "BatchParams", "BatchResult", "capture_names", "run_batch"]
 
@@ -150,8 +148,6 @@ def _safe(value: object) -> object:
 
 
 def _client(params: BatchParams) -> tuple[Client, LocalCluster | None]:
-    from distributed import Client, LocalCluster
-
     if params.scheduler is not None:
         try:
             return Client(params.scheduler, timeout="20s"), None
@@ -211,8 +207,6 @@ def _measure_all(
     emit: Callable[[str], None],
 ) -> tuple[list[str], list[str], float]:
     """Measure the captures on the cluster, saving the state after each; names done, failed, startup s."""
-    from distributed import as_completed
-
     t0 = time.perf_counter()
     measured: list[str] = []
     failed: list[str] = []

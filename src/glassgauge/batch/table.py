@@ -17,13 +17,12 @@ import os
 import uuid
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from glassgauge.errors import GlassgaugeError
 from glassgauge.verdict import decide_verdict
-
-if TYPE_CHECKING:  # pyarrow is imported when the table is written
-    import pyarrow as pa
 
 __all__ = ["BATCH_COLUMNS", "results_rows", "write_results"]
 
@@ -77,8 +76,6 @@ def _columns(rows: Sequence[Mapping[str, object]]) -> list[str]:
 
 
 def _arrow_column(values: list[object]) -> pa.Array:
-    import pyarrow as pa
-
     present = [v for v in values if v is not None]
     if present and all(isinstance(v, bool) for v in present):
         return pa.array(values, type=pa.bool_())
@@ -102,9 +99,6 @@ def _replace_atomically(path: Path, write: Callable[[Path], None]) -> None:
 
 def write_results(rows: Sequence[Mapping[str, object]], out_dir: str | os.PathLike[str]) -> dict[str, Path]:
     """Write ``results.csv`` and ``results.parquet`` into ``out_dir``; returns their paths."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     out = Path(out_dir)
     if not out.is_dir():
         raise GlassgaugeError(f"{out}: expected an existing batch output folder")

@@ -16,6 +16,8 @@ from __future__ import annotations
 import html
 
 import numpy as np
+import plotly.graph_objects as go
+import plotly.io as pio
 from numpy.typing import ArrayLike, NDArray
 
 from glassgauge.errors import GlassgaugeError
@@ -92,9 +94,6 @@ def surfaces_3d_html(
     height_px : int
         Height of the plot, CSS pixels.
     """
-    import plotly.graph_objects as go  # optional at import time: only the report needs it
-    import plotly.io as pio
-
     if not div_id.replace("-", "").isalnum():
         raise GlassgaugeError(f"div_id: expected letters, digits and dashes, got {div_id!r}")
     thickness = np.asarray(thickness_mm, dtype=np.float64)
