@@ -5,7 +5,17 @@ from __future__ import annotations
 import numpy as np
 
 from glassgauge.camera import KINECT_V2, pixel_rays
+from glassgauge.patterns.board import fit_plane_robust
 from glassgauge.reconstruct.wiggle import _position_slope
+
+
+def _slope(measured: np.ndarray, board: np.ndarray, rays: np.ndarray) -> float:
+    """The departure of the measured ranges from their fitted plane along the rays, and its slope."""
+    ok = board & np.isfinite(measured)
+    normal, d_mm, _ = fit_plane_robust(measured[ok, None] * rays[ok])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        departure = measured - d_mm / (rays @ normal)
+    return _position_slope(measured, departure, board)
 
 
 def _board(wiggle_mm: float, period_mm: float = 625.0, noise_mm: float = 0.3, seed: int = 0):
@@ -24,7 +34,7 @@ def _board(wiggle_mm: float, period_mm: float = 625.0, noise_mm: float = 0.3, se
 
 def test_a_wiggle_shows_as_the_departure_slope():
     measured, board, rays, true = _board(2.0)
-    slope = _position_slope(measured, board, rays)
+    slope = _slope(measured, board, rays)
     k = 2.0 * np.pi / 625.0
     local = 2.0 * k * np.cos(k * true[board])
     # The departure loses its linear part (absorbed by the plane fit): a lower bound of the true RMS slope.
@@ -33,11 +43,11 @@ def test_a_wiggle_shows_as_the_departure_slope():
 
 def test_noise_alone_is_no_wiggle():
     measured, board, rays, _ = _board(0.0, noise_mm=0.6)
-    assert _position_slope(measured, board, rays) == 0.0
+    assert _slope(measured, board, rays) == 0.0
 
 
 def test_too_few_board_pixels_is_nan():
-    measured, board, rays, _ = _board(2.0)
+    measured, board, _, _ = _board(2.0)
     few = np.zeros_like(board)
     few[200, 200:300] = True
-    assert np.isnan(_position_slope(measured, few, rays))
+    assert np.isnan(_position_slope(measured, measured - measured.mean(), few))

@@ -60,7 +60,7 @@ from glassgauge.reconstruct.fill import FillDecision, choose_fill
 from glassgauge.reconstruct.holes import SPECULAR_DILATE_PX_AT_512, find_holes, glare_mask, white_ir
 from glassgauge.reconstruct.index import IndexChoice, choose_indices, index_term
 from glassgauge.reconstruct.multipath import correct_multipath
-from glassgauge.reconstruct.wiggle import WIGGLE_DETECTION_SLOPE, reference_wiggle_slope
+from glassgauge.reconstruct.wiggle import WIGGLE_DETECTION_SLOPE
 
 __all__ = [
     "DEFAULT_PATCHER",
@@ -292,7 +292,7 @@ def measure(
         rec, result, notes = _solve(
             capture, params, choice, corrections, paths, holes, result, fill_params, guide_ir
         )
-        wiggle = reference_wiggle_slope(capture)
+        wiggle = float(paths.extra.get("reference_wiggle_slope", math.nan))
         rec, budget, n_group_std = _combine_uncertainty(result.paths, rec, choice, corrections, params, wiggle)
     depth_after = np.asarray(
         path_to_zdepth(np.where(result.filled, result.paths.path_mm, path_holes), intr), dtype=np.float64

@@ -30,12 +30,7 @@ import math
 import numpy as np
 from numpy.polynomial import polynomial as npoly
 
-from glassgauge.camera import pixel_rays
-from glassgauge.capture import CaptureSet
-from glassgauge.errors import GlassgaugeError
-from glassgauge.patterns import decode_board
-from glassgauge.patterns.board import fit_plane_robust
-from glassgauge.reconstruct.depth import depth_stack_to_path
+from glassgauge.reconstruct.board_calibration import CalibratedBoards
 
 __all__ = ["WIGGLE_DETECTION_SLOPE", "reference_wiggle_slope"]
 
@@ -46,15 +41,16 @@ _DEGREE = 4
 _MIN_PIXELS = 500
 
 
-def _position_slope(ref_mm: np.ndarray, board: np.ndarray, rays: np.ndarray) -> float:
-    """RMS slope of one reference board's range departure from its plane (module docstring); NaN if too few pixels."""
-    ok = np.isfinite(ref_mm) & board
+def _position_slope(range_mm: np.ndarray, departure_mm: np.ndarray, board: np.ndarray) -> float:
+    """RMS slope of one reference board's range departure from its plane (module docstring); NaN if too few pixels.
+
+    ``departure_mm`` is the measured range less the fitted plane's along each
+    ray, ``board`` the pixels that decode on the board.
+    """
+    ok = np.isfinite(range_mm) & np.isfinite(departure_mm) & board
     if int(ok.sum()) < _MIN_PIXELS:
         return math.nan
-    normal, d_mm, _ = fit_plane_robust(ref_mm[ok, None] * rays[ok])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        departure = (ref_mm - d_mm / (rays @ normal))[ok]
-    rng = ref_mm[ok]
+    departure, rng = departure_mm[ok], range_mm[ok]
     med = float(np.median(departure))
     mad = 1.4826 * float(np.median(np.abs(departure - med)))
     # Mixed pixels at the board's edges and stray returns are not the sensor's curve.
@@ -84,14 +80,15 @@ def _slope_rms(x: np.ndarray, y: np.ndarray) -> float:
     return float(np.sqrt(np.mean(npoly.polyval(inner, npoly.polyder(coef)) ** 2))) / 100.0
 
 
-def reference_wiggle_slope(capture: CaptureSet) -> float:
+def reference_wiggle_slope(boards: CalibratedBoards) -> float:
     """Largest RMS slope of a reference board's range departure from its plane, dimensionless.
 
     Parameters
     ----------
-    capture : CaptureSet
-        The capture (its sensor corrections applied); each position's
-        reference depth and IR (the board pixels are those that decode).
+    boards : CalibratedBoards
+        The calibrated board positions (:func:`~glassgauge.reconstruct.board_calibration.calibrate_board_positions`):
+        each reference's averaged path, its plane fit's residual at every pixel
+        and the pixels that decode (where the in-plane map has a residual).
 
     Returns
     -------
@@ -99,15 +96,15 @@ def reference_wiggle_slope(capture: CaptureSet) -> float:
         ``s_obs`` of the module docstring, the largest over the positions;
         NaN when no position has enough board pixels.
     """
-    rays = pixel_rays(capture.sensor.intrinsics)
     slopes = []
-    for pos in capture.positions:
-        ref_mm, _, _ = depth_stack_to_path(pos.reference.depth_mm, capture.sensor)
-        try:
-            board = np.asarray(decode_board(pos.reference.ir, capture.board).valid, dtype=bool)
-        except GlassgaugeError:
-            # A reference that does not decode holds no board pixels to read (the light paths say why).
+    for calib, ref_mm in zip(boards.calibrations, boards.reference_path_mm, strict=True):
+        if calib.plane_residual_mm is None or calib.map_residual_mm is None:
             continue
-        slopes.append(_position_slope(np.asarray(ref_mm, dtype=np.float64), board, rays))
+        normal = np.asarray(calib.normal, dtype=np.float64)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            # The plane's normal distance carried along each ray.
+            departure = np.asarray(calib.plane_residual_mm, dtype=np.float64) / np.abs(boards.rays @ normal)
+        board = np.isfinite(np.asarray(calib.map_residual_mm, dtype=np.float64))
+        slopes.append(_position_slope(np.asarray(ref_mm, dtype=np.float64), departure, board))
     finite = [s for s in slopes if math.isfinite(s)]
     return max(finite) if finite else math.nan
