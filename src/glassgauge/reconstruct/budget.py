@@ -37,6 +37,7 @@ quadrature so that coverage stays honest before correction too.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,7 +47,7 @@ from glassgauge.reconstruct.corrections import CorrectionReport
 from glassgauge.reconstruct.paths import LightPaths
 from glassgauge.reconstruct.result import Reconstruction
 
-__all__ = ["SYSTEMATIC_TERMS", "sensitivities", "systematic_map", "uncertainty_budget"]
+__all__ = ["SYSTEMATIC_TERMS", "sensitivities", "systematic_map", "systematic_total", "uncertainty_budget"]
 
 F64 = NDArray[np.float64]
 
@@ -161,7 +162,12 @@ def uncertainty_budget(
     return {k: float(out[k]) for k in names}
 
 
+def systematic_total(budget: Mapping[str, float], names: tuple[str, ...] = SYSTEMATIC_TERMS) -> float:
+    """Root sum of squares of the budget's terms ``names`` (absent or NaN ones count 0), mm."""
+    values = [float(budget.get(k, 0.0)) for k in names]
+    return math.sqrt(sum(v * v for v in values if math.isfinite(v)))
+
+
 def systematic_map(budget: dict[str, float], valid: NDArray[np.bool_]) -> F64:
     """Root sum of squares of the systematic terms, on ``valid`` (NaN elsewhere), mm."""
-    total = math.sqrt(sum(budget.get(k, 0.0) ** 2 for k in SYSTEMATIC_TERMS if math.isfinite(budget.get(k, 0.0))))
-    return np.where(valid, total, np.nan)
+    return np.where(valid, systematic_total(budget), np.nan)

@@ -38,7 +38,7 @@ import numpy as np
 
 from glassgauge.errors import GlassgaugeError
 from glassgauge.measurement import Measurement
-from glassgauge.reconstruct.budget import SYSTEMATIC_TERMS
+from glassgauge.reconstruct.budget import SYSTEMATIC_TERMS, systematic_total
 
 __all__ = ["COVERAGE_FACTOR", "RECONSTRUCTION_WINDOW_PX", "MeanUncertainty", "mean_uncertainty"]
 
@@ -95,12 +95,7 @@ def _common_systematics(budget: Mapping[str, float] | None) -> tuple[float, floa
     """The budget's systematic terms held in every pixel's ``u_i`` and all common ones (with ``position``), mm."""
     if not budget:
         return 0.0, 0.0
-
-    def rss(names: tuple[str, ...]) -> float:
-        values = [float(budget.get(k, 0.0)) for k in names]
-        return math.sqrt(sum(v * v for v in values if math.isfinite(v)))
-
-    return rss(SYSTEMATIC_TERMS), rss((*SYSTEMATIC_TERMS, "position"))
+    return systematic_total(budget), systematic_total(budget, (*SYSTEMATIC_TERMS, "position"))
 
 
 def mean_uncertainty(m: Measurement, *, window_px: int | None = None, k: float = COVERAGE_FACTOR) -> MeanUncertainty:
