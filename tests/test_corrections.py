@@ -16,10 +16,12 @@ from glassgauge.metrics import coverage, thickness_error_stats
 from glassgauge.patterns.spec import BoardPatternSpec
 from glassgauge.pipeline import MeasureParams, measure
 from glassgauge.reconstruct.corrections import (
+    DEFAULT_STAGE_STD_MM,
     CorrectionParams,
     correct_capture,
     direct_board_mask,
     fit_difference_plane,
+    stage_std_mm,
 )
 from glassgauge.report.summary import summarize
 from glassgauge.simulate import SensorSpec, builtin_scene, simulate_capture
@@ -117,6 +119,32 @@ def test_stage_readings_missing_is_noted():
     assert not report.applied["stage"] and any("stage" in n for n in report.notes)
 
 
+def test_stage_std_from_the_caller_then_the_capture_then_the_default():
+    capture = small_capture()
+    assert stage_std_mm(capture, CorrectionParams()) == DEFAULT_STAGE_STD_MM
+    recorded = replace(capture, metadata={**capture.metadata, "stage_std_mm": 0.4})
+    assert stage_std_mm(recorded, CorrectionParams()) == 0.4
+    assert stage_std_mm(recorded, CorrectionParams(stage_sigma_mm=0.1)) == 0.1
+    for bad in ("0.4", True, -0.1, 80.0):
+        with pytest.raises(GlassgaugeError, match=r"metadata\.stage_std_mm"):
+            correct_capture(replace(capture, metadata={**capture.metadata, "stage_std_mm": bad}))
+
+
+def test_stated_stage_accuracy_enters_the_stage_term():
+    capture = small_capture()
+    # The far reading 1 mm off: the data cannot tell it from a drift between the references.
+    positions = list(capture.positions)
+    positions[-1] = replace(positions[-1], stage_mm=float(positions[-1].stage_mm or 0.0) + 1.0)
+    off_reading = replace(capture, positions=positions)
+    _, tight = correct_capture(off_reading, CorrectionParams(stage_sigma_mm=0.02))
+    _, stated = correct_capture(off_reading, CorrectionParams(stage_sigma_mm=1.0))
+    assert tight.stage_offset_mm["far"] == pytest.approx(stated.stage_offset_mm["far"])
+    assert abs(stated.stage_offset_mm["far"] + 1.0) < 0.1
+    # sqrt(2) x the reading's std in path mm, and the plane fits' standard errors.
+    assert stated.stage_sigma_mm == pytest.approx(math.sqrt(2.0), rel=0.02)
+    assert tight.stage_sigma_mm < 0.05
+
+
 def test_bad_correction_params():
     with pytest.raises(GlassgaugeError, match="drift"):
         CorrectionParams(drift="yes")  # type: ignore[arg-type]
@@ -124,6 +152,8 @@ def test_bad_correction_params():
         CorrectionParams(ir_ratio_tol=0.9)
     with pytest.raises(GlassgaugeError, match="wiggle_slope_prior"):
         CorrectionParams(wiggle_slope_prior=-1.0)
+    with pytest.raises(GlassgaugeError, match="stage_sigma_mm"):
+        CorrectionParams(stage_sigma_mm=-0.1)
 
 
 def test_amplitude_offset_corrected_from_the_dark_pattern_depth():

@@ -276,6 +276,11 @@ def test_every_solver_setting_has_a_measure_option_with_units_and_a_round_trip()
     assert params_from_args(parser.parse_args(argv)).solver == changed
     with pytest.raises(GlassgaugeError, match="window"):
         params_from_args(parser.parse_args([*base, "--window", "4"]))
+    assert params_from_args(parser.parse_args(base)).corrections is None
+    stated = params_from_args(parser.parse_args([*base, "--stage-std-mm", "0.4"])).corrections
+    assert stated is not None and stated.stage_sigma_mm == 0.4 and stated.stage
+    with pytest.raises(GlassgaugeError, match="stage_sigma_mm"):
+        params_from_args(parser.parse_args([*base, "--stage-std-mm", "-1"]))
 
 
 def test_moved_stage_functions_stay_importable_from_the_pipeline():

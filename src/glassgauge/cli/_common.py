@@ -180,6 +180,13 @@ def add_measure_options(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="do not correct drift and board-plane offsets (they still enter the uncertainty)",
     )
+    parser.add_argument(
+        "--stage-std-mm", type=float, metavar="MM",
+        help=(
+            "standard uncertainty of the stage readings, mm (default: the capture's metadata.stage_std_mm, "
+            "else 0.02 mm); the board planes' separation is held to the readings within it"
+        ),
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress output")
     add_solver_options(parser)
 
@@ -235,9 +242,12 @@ def params_from_args(args: argparse.Namespace) -> MeasureParams:
 def _corrections(args: argparse.Namespace) -> CorrectionParams | None:
     off = bool(getattr(args, "no_sensor_corrections", False))
     curve = getattr(args, "depth_curve", None)
-    if not off and curve is None:
+    stage_std = getattr(args, "stage_std_mm", None)
+    if not off and curve is None and stage_std is None:
         return None
-    return CorrectionParams(drift=not off, stage=not off, reference_residual=not off, depth_curve=curve)
+    return CorrectionParams(
+        drift=not off, stage=not off, reference_residual=not off, depth_curve=curve, stage_sigma_mm=stage_std
+    )
 
 
 class StagePrinter:

@@ -59,11 +59,34 @@ __all__ = [
     "direct_board_mask",
     "drift_offset_sigma_mm",
     "fit_difference_plane",
+    "stage_std_mm",
 ]
 
 F64 = NDArray[np.float64]
 F32 = NDArray[np.float32]
 Mask = NDArray[np.bool_]
+
+#: Standard uncertainty of a stage reading when neither the caller nor the capture states one, mm.
+DEFAULT_STAGE_STD_MM = 0.02
+
+
+def _check_stage_std(value: object, name: str) -> float:
+    """``value`` as a stage reading's standard uncertainty: a finite number of mm in 0..50."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise GlassgaugeError(f"{name}: expected a number of mm, got {value!r}")
+    if not 0 <= value <= 50:
+        raise GlassgaugeError(f"{name}: expected a standard uncertainty of 0-50 mm, got {value!r}")
+    return float(value)
+
+
+def stage_std_mm(capture: CaptureSet, params: CorrectionParams) -> float:
+    """The stage readings' standard uncertainty: the caller's, else the capture's record, else the default, mm."""
+    if params.stage_sigma_mm is not None:
+        return float(params.stage_sigma_mm)
+    recorded = capture.metadata.get("stage_std_mm")
+    if recorded is None:
+        return DEFAULT_STAGE_STD_MM
+    return _check_stage_std(recorded, "metadata.stage_std_mm")
 
 
 @dataclass(frozen=True)
@@ -95,8 +118,12 @@ class CorrectionParams:
         metadata references, if any.
     use_capture_curve : bool
         Honour ``metadata["depth_correction"]`` when ``depth_curve`` is None.
-    stage_sigma_mm : float
-        Standard uncertainty of a stage reading, mm.
+    stage_sigma_mm : float or None
+        Standard uncertainty of a stage reading, mm. None: the capture's
+        ``metadata.stage_std_mm`` where it records one, else
+        :data:`DEFAULT_STAGE_STD_MM` (a motorised stage's reading). A reading
+        that is off by more than this tilts every exit direction, so state a
+        manual rail's real accuracy.
     wiggle_slope_prior : float
         Standard uncertainty of the wiggling slope ``dw/dd`` assumed when no
         depth curve is applied (dimensionless, budget term
@@ -115,7 +142,7 @@ class CorrectionParams:
     multipath: bool = True
     reference_residual: bool = True
     residual_sigma_px: float = 8.0
-    stage_sigma_mm: float = 0.02
+    stage_sigma_mm: float | None = None
     wiggle_slope_prior: float = 0.0
     ir_ratio_tol: float = 0.04
     min_direct_px: int = 200
@@ -124,8 +151,8 @@ class CorrectionParams:
         for name in ("drift", "stage", "amplitude", "multipath", "reference_residual", "use_capture_curve"):
             if not isinstance(getattr(self, name), bool):
                 raise GlassgaugeError(f"CorrectionParams.{name}: expected true or false, got {getattr(self, name)!r}")
-        if not (math.isfinite(self.stage_sigma_mm) and self.stage_sigma_mm >= 0):
-            raise GlassgaugeError(f"CorrectionParams.stage_sigma_mm: expected >= 0 mm, got {self.stage_sigma_mm!r}")
+        if self.stage_sigma_mm is not None:
+            _check_stage_std(self.stage_sigma_mm, "CorrectionParams.stage_sigma_mm")
         if not (math.isfinite(self.wiggle_slope_prior) and 0 <= self.wiggle_slope_prior < 1):
             raise GlassgaugeError(
                 f"CorrectionParams.wiggle_slope_prior: expected a value in [0, 1), got {self.wiggle_slope_prior!r}"
@@ -468,7 +495,7 @@ def _correct_stage(work: RecordingPaths, params: CorrectionParams, report: Corre
         measured = ck - c1
         offset = measured - math.copysign(abs(float(stages[k] or 0.0) - float(stages[0] or 0.0)), measured)
         report.stage_offset_mm[positions[k].name] = offset
-        sig = math.sqrt(2.0 * params.stage_sigma_mm**2 + s1**2 + sk**2)
+        sig = math.sqrt(2.0 * float(params.stage_sigma_mm or 0.0) ** 2 + s1**2 + sk**2)
         offsets2.append(sig**2 if params.stage else offset**2 + sig**2)
         if params.stage:
             # A drift is a path offset common to the recording: one shift of every path that moves the
@@ -510,6 +537,7 @@ def correct_capture(
     if not isinstance(capture, CaptureSet):
         raise GlassgaugeError(f"capture: expected a CaptureSet, got {type(capture).__name__}")
     report = CorrectionReport()
+    params = replace(params, stage_sigma_mm=stage_std_mm(capture, params))
     curve = _resolve_curve(capture, params, None if base_dir is None else Path(base_dir))
     if curve is not None:
         intr = capture.sensor.intrinsics
