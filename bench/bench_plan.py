@@ -8,6 +8,9 @@ Two parts, each a set of plate scenes built like the planning sweeps of
     the planning sweep's cases at sensor binning 2 (thickness, tilt, frames,
     board spacing); each is simulated, measured with the default pipeline and
     compared with :func:`glassgauge.plan.predict` for the same station.
+``decode``
+    the far board at 1050 and 1100 mm (binning 2): whether the decoder
+    accepts the stacks, predicted and simulated;
 ``limit``
     the physical limit per thickness (1-100 mm) for the standard capture at
     full resolution (30 frames, boards 850 / 1000 mm), next to what the
@@ -36,6 +39,8 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_paper import make_config, prepare_scene, run_point, sweep_scene
@@ -52,6 +57,8 @@ SWEEP_CASES: tuple[tuple[str, float], ...] = (
     ("frames", 1.0), ("frames", 5.0), ("frames", 10.0),
     ("spacing_mm", 50.0),
 )
+#: Far-board cases of the decode limit (far board at 1050 and 1100 mm, binning 2).
+DECODE_CASES: tuple[tuple[str, float], ...] = (("spacing_mm", 200.0), ("spacing_mm", 250.0))
 LIMIT_THICKNESSES_MM: tuple[float, ...] = (1.0, 2.0, 3.0, 5.0, 10.0, 20.0, 50.0, 80.0, 100.0)
 
 
@@ -101,6 +108,12 @@ def run_case(scene: Scene, seed: int) -> dict[str, Any]:
     rec["reason"] = r.get("reason")
     for key in ("rmse_mm", "bias_mm", "measured_fraction", "coverage95", "board_fraction", "n_pixels"):
         rec[key] = r.get(key)
+    m, region = point.measurement, point.region
+    if m is not None and region is not None:
+        kept = region & m.measured & np.isfinite(m.uncertainty_mm)
+        # What the measurement states: the median uncertainty and its budget's terms.
+        rec["stated_uncertainty_mm"] = float(np.median(m.uncertainty_mm[kept])) if kept.any() else None
+        rec["budget"] = dict(m.uncertainty_budget)
     sim = rec["rmse_mm"]
     if rec["status"] == "ok" and sim is not None and math.isfinite(sim) and sim > 0:
         rec["ratio"] = pred.rmse_noise_mm / sim
@@ -115,16 +128,19 @@ def _f(x: Any, d: int = 4) -> str:
 
 def sweep_table(rows: Sequence[dict[str, Any]]) -> list[str]:
     lines = [
-        "| case | value | predicted RMSE mm | depth term | board term | simulated RMSE mm | bias mm | "
-        "predicted / simulated | predicted coverage | simulated measured fraction | status |",
+        "| case | value | predicted RMSE mm | simulated RMSE mm | bias mm | predicted / simulated | "
+        "predicted measured fraction | simulated measured fraction | stated u mm (median) | coverage95 | "
+        "decodes: predicted / simulated |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         p = r["predicted"]
+        sim_ok = "yes" if r["status"] == "ok" else "no"
         lines.append(
-            f"| {r['case']} | {r['value']:g} | {_f(p['rmse_noise_mm'])} | {_f(p['depth_term_mm'])} | "
-            f"{_f(p['board_term_mm'])} | {_f(r['rmse_mm'])} | {_f(r['bias_mm'])} | {_f(r.get('ratio'), 2)} | "
-            f"{_f(p['coverage'], 3)} | {_f(r['measured_fraction'], 3)} | {r['status']} |"
+            f"| {r['case']} | {r['value']:g} | {_f(p['rmse_noise_mm'])} | {_f(r['rmse_mm'])} | {_f(r['bias_mm'])} | "
+            f"{_f(r.get('ratio'), 2)} | {_f(p['measured_fraction'], 3)} | {_f(r['measured_fraction'], 3)} | "
+            f"{_f(r.get('stated_uncertainty_mm'))} | {_f(r['coverage95'], 3)} | "
+            f"{'yes' if p['decodes'] else 'no'} / {sim_ok} |"
         )
     return lines
 
@@ -132,8 +148,9 @@ def sweep_table(rows: Sequence[dict[str, Any]]) -> list[str]:
 def limit_table(rows: Sequence[dict[str, Any]]) -> list[str]:
     lines = [
         "| thickness mm | predicted RMSE mm | relative % | predicted coverage | lost: exit / margin | "
-        "detect prob. (current rule) | simulated RMSE mm | bias mm | measured fraction | status |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "region test detect prob. | predicted measured fraction | simulated RMSE mm | bias mm | "
+        "simulated measured fraction | stated u mm | coverage95 | status |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         p = r["predicted"]
@@ -141,7 +158,9 @@ def limit_table(rows: Sequence[dict[str, Any]]) -> list[str]:
         lines.append(
             f"| {t:g} | {_f(p['rmse_noise_mm'])} | {_f(100 * p['rmse_noise_mm'] / t, 2)} | {_f(p['coverage'], 3)} | "
             f"{_f(p['lost_exit'], 3)} / {_f(p['lost_margin'], 3)} | {_f(p['detect_fraction'], 3)} | "
-            f"{_f(r['rmse_mm'])} | {_f(r['bias_mm'])} | {_f(r['measured_fraction'], 3)} | {r['status']} |"
+            f"{_f(p['measured_fraction'], 3)} | {_f(r['rmse_mm'])} | {_f(r['bias_mm'])} | "
+            f"{_f(r['measured_fraction'], 3)} | {_f(r.get('stated_uncertainty_mm'))} | {_f(r['coverage95'], 3)} | "
+            f"{r['status']} |"
         )
     return lines
 
@@ -149,9 +168,12 @@ def limit_table(rows: Sequence[dict[str, Any]]) -> list[str]:
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("bench/out/plan"))
-    ap.add_argument("--only", default="sweep,limit,predicted", help="comma list of sweep, limit, predicted")
+    ap.add_argument("--only", default="sweep,decode,limit,predicted",
+                    help="comma list of sweep, decode, limit, predicted")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--limit-downsample", type=int, default=1, help="sensor binning of the limit table")
+    ap.add_argument("--limit-thicknesses", default=",".join(f"{t:g}" for t in LIMIT_THICKNESSES_MM),
+                    help="comma list of the limit table's thicknesses, mm")
     args = ap.parse_args(argv)
     parts = [p.strip() for p in args.only.split(",") if p.strip()]
     args.out.mkdir(parents=True, exist_ok=True)
@@ -159,25 +181,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     md: list[str] = []
     base = builtin_scene("plate30")
     cfg = make_config(False, seed=args.seed)
-    if "sweep" in parts:
-        sweep_base = prepare_scene(base, cfg, downsample=2)
+    sweep_base = prepare_scene(base, cfg, downsample=2)
+    for part, cases in (("sweep", SWEEP_CASES), ("decode", DECODE_CASES)):
+        if part not in parts:
+            continue
         rows = []
-        for name, value in SWEEP_CASES:
+        for name, value in cases:
             rec = run_case(sweep_scene(sweep_base, name, value), args.seed)
             rec.update(case=name, value=value)
             rows.append(rec)
-            print(f"{name}={value:g}: predicted {rec['predicted']['rmse_noise_mm']:.4f} simulated {rec['rmse_mm']}",
-                  file=sys.stderr, flush=True)
+            print(f"{name}={value:g}: predicted {rec['predicted']['rmse_noise_mm']:.4f} simulated {rec['rmse_mm']} "
+                  f"decodes {rec['predicted']['decodes']} / {rec['status']}", file=sys.stderr, flush=True)
         ratios = [r["ratio"] for r in rows if "ratio" in r]
-        results["sweep"] = {"rows": rows, "ratios": ratios}
+        agree = sum(1 for r in rows if r["predicted"]["decodes"] == (r["status"] == "ok"))
+        results[part] = {"rows": rows, "ratios": ratios}
         within = sum(1 for q in ratios if abs(q - 1) <= 0.3)
-        md += [f"## Predicted vs simulated RMSE, planning sweep (binning 2, seed {args.seed})", ""]
+        md += [f"## Predicted vs simulated, {part} cases (binning 2, seed {args.seed})", ""]
         md += sweep_table(rows)
-        md += ["", f"Within 30 %: {within} of {len(ratios)} cases (ratio = predicted / simulated).", ""]
+        md += ["", f"RMSE within 30 %: {within} of {len(ratios)} measured cases (ratio = predicted / simulated); "
+               f"decodability predicted right on {agree} of {len(rows)}.", ""]
     if "limit" in parts:
         limit_base = prepare_scene(base, cfg, downsample=args.limit_downsample)
         rows = []
-        for t in LIMIT_THICKNESSES_MM:
+        for t in [float(v) for v in args.limit_thicknesses.split(",") if v.strip()]:
             rec = run_case(sweep_scene(limit_base, "thickness_mm", t), args.seed)
             rows.append(rec)
             print(f"limit {t:g} mm: predicted {rec['predicted']['rmse_noise_mm']:.4f} simulated {rec['rmse_mm']}",
@@ -205,12 +231,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         md += [
             "## Predicted limit, 30 frames (model only)",
             "",
-            "| binning | boards mm | thickness mm | RMSE mm | coverage | Gray SNR | decodes |",
+            "| binning | boards mm | thickness mm | RMSE mm | coverage | measured fraction | decodes |",
             "|---|---|---|---|---|---|---|",
         ]
         md += [
             f"| {r['binning']} | {r['near_mm']:.0f} / {r['far_mm']:.0f} | {r['thickness_mm']:g} | "
-            f"{_f(r['rmse_noise_mm'])} | {_f(r['coverage'], 3)} | {_f(r['gray_snr_min'], 2)} | {r['decodes']} |"
+            f"{_f(r['rmse_noise_mm'])} | {_f(r['coverage'], 3)} | {_f(r['measured_fraction'], 3)} | {r['decodes']} |"
             for r in rows
         ]
         md += [""]

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from glassgauge.errors import GlassgaugeError
+from glassgauge.patterns.spec import BoardPatternSpec
 from glassgauge.plan import (
     ObjectSpec,
     SearchSpace,
@@ -22,8 +23,10 @@ from glassgauge.plan import (
     predict,
     tile_layout,
 )
-from glassgauge.plan.model import board_sigma_mm, mtf, thickness_jacobian
+from glassgauge.plan.decodability import decode_check
+from glassgauge.plan.model import board_sigma_mm, mtf, region_detection, thickness_jacobian
 from glassgauge.reconstruct.closed_form import plate_closed_form_from_offsets
+from glassgauge.reconstruct.object_region import RegionParams
 
 CAM2 = camera_model("kinect_v2", 4)  # 128 x 106: fast
 CAM_B2 = camera_model("kinect_v2", 2)  # the planning sweep's binning, where the default board decodes
@@ -121,11 +124,60 @@ def test_tile_layout_covers_the_panel_with_overlap() -> None:
     assert one.count == 1
 
 
-def test_thin_plates_fall_below_the_pipelines_glass_test() -> None:
+def test_region_test_keeps_thin_and_thick_plates_and_needs_the_ir_dimming() -> None:
+    params = RegionParams()
+    s = np.full(400, 0.25)  # one frame-averaged path sigma, mm
+    tau = np.full(400, 0.845)
+    # 1 mm of glass (E ~ 0.52 mm) is below the per-pixel test but the window median seeds and grows it.
+    thin, ok = region_detection(np.full(400, 0.52), s, tau, params)
+    assert ok and np.all(thin > 0.99)
+    thick, ok = region_detection(np.full(400, 40.0), s, tau, params)
+    assert ok and np.all(thick == pytest.approx(1.0))
+    # No excess at all: neither the per-pixel test nor a window median passes.
+    none, _ = region_detection(np.zeros(400), s, tau, params)
+    assert np.all(none < 1e-6)
+    # A region that does not dim the board (tau above max_ir_ratio) is not glass.
+    _, coated = region_detection(np.full(400, 5.0), s, np.full(400, 0.99), params)
+    assert not coated
     p1 = predict(CAM2, ObjectSpec(thickness_mm=1.0), StationSpec())
-    p10 = predict(CAM2, ObjectSpec(thickness_mm=10.0), StationSpec())
-    assert p1.detect_fraction < 0.1 < 0.99 < p10.detect_fraction
-    assert p10.selection_bias_mm == pytest.approx(0.0, abs=1e-6)
+    assert p1.detect_fraction > 0.99
+    assert p1.measured_fraction == pytest.approx(p1.coverage * p1.detect_fraction * p1.decoded_fraction)
+
+
+def test_footprint_on_a_fronto_parallel_board_is_z_over_f() -> None:
+    # A pinhole camera: the board point of pixel u is z (u - cx) / fx, so the footprint is z / f everywhere.
+    cam = replace(CAM2, intrinsics=replace(CAM2.intrinsics, dist=(0.0, 0.0, 0.0, 0.0, 0.0)))
+    geo = plate_geometry(cam, ObjectSpec(width_mm=1.0, height_mm=1.0, distance_mm=600.0), StationSpec())
+    foot = geo.pixel_mm_at_board[0][~geo.glass]
+    f = math.sqrt(cam.camera.fx * cam.camera.fy)
+    np.testing.assert_allclose(foot, 850.0 / f, rtol=1e-6)
+
+
+def test_the_decoder_on_the_models_stack_refuses_a_board_too_far_for_its_stripes() -> None:
+    # Binning 2: the default board's 3.75 mm stripes decode at 1000 mm (footprint 5.5 mm), not at 1100 mm.
+    fpx = 0.5 * (CAM_B2.camera.fx + CAM_B2.camera.fy)
+    spec = BoardPatternSpec()
+    out = {}
+    for z in (1000.0, 1100.0):
+        a = CAM_B2.amplitude_at_1m * (1000.0 / z) ** 2
+        out[z] = decode_check(spec, z / fpx, CAM_B2.lens_blur_sigma_px, (0.85 * a, 0.08 * a), CAM_B2.tof)
+    assert out[1000.0].decodes and out[1000.0].valid_fraction > 0.9 and out[1000.0].fringe_fraction > 0.9
+    assert not out[1100.0].decodes and out[1100.0].valid_fraction == 0.0 and "ir:" in out[1100.0].reason
+    # A coarser board (6 bits: stripes twice as wide) decodes at 1100 mm.
+    a = CAM_B2.amplitude_at_1m * (1000.0 / 1100.0) ** 2
+    coarse = decode_check(BoardPatternSpec(bits_x=6, bits_y=6), 1100.0 / fpx, CAM_B2.lens_blur_sigma_px,
+                          (0.85 * a, 0.08 * a), CAM_B2.tof)
+    assert coarse.decodes
+    with pytest.raises(GlassgaugeError, match="footprint_mm"):
+        decode_check(spec, 0.0, 0.6, (1.0, 0.1), CAM_B2.tof)
+
+
+def test_unreadable_fringes_leave_the_gray_position() -> None:
+    obj = ObjectSpec()
+    geo = plate_geometry(CAM2, obj, StationSpec())
+    # 16-step fringes of one stripe (3.75 mm) at a 10.8 mm footprint: blurred out, the Gray error 0.12 w is left.
+    fine = board_sigma_mm(CAM2, StationSpec(phase_period_stripes=1), geo)
+    assert np.all(fine[1, geo.usable] >= 0.12 * StationSpec().stripe_y_mm - 1e-12)
 
 
 def test_plan_station_meets_the_accuracy_or_says_why() -> None:

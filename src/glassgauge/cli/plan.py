@@ -186,18 +186,18 @@ def _text(out: dict[str, Any]) -> str:
             f"(view {t['tile_width_mm']:.0f} x {t['tile_height_mm']:.0f} mm, "
             f"steps {t['step_x_mm']:.0f} / {t['step_y_mm']:.0f} mm, overlap >= {100 * t['overlap']:.0f} %)"
         )
-    lines.append("thickness mm | RMSE mm | noise | index | coverage | detect prob.")
+    lines.append("thickness mm | RMSE mm | noise | index | coverage | measured fraction")
     for p in out["predictions"]:
         lines.append(
             f"{p['thickness_mm']:12.3f} | {p['rmse_mm']:7.4f} | {p['rmse_noise_mm']:.4f} | {p['index_term_mm']:.4f} | "
-            f"{p['coverage']:8.3f} | {p['detect_fraction']:.3f}"
+            f"{p['coverage']:8.3f} | {p['measured_fraction']:.3f}"
         )
     thin = [p for p in out["predictions"] if p["detect_fraction"] is not None and p["detect_fraction"] < 0.9]
     if thin:
         p = thin[0]
         lines.append(
-            f"Note: at {p['thickness_mm']:g} mm the pipeline's glass test keeps {100 * p['detect_fraction']:.0f} % of "
-            f"the pixels, with a bias of {p['selection_bias_mm']:+.3f} mm (docs/planning.md); the RMSE above is the "
-            "physical limit."
+            f"Note: at {p['thickness_mm']:g} mm the pipeline's region test is predicted to keep "
+            f"{100 * p['detect_fraction']:.0f} % of the glass (its excess path is near the thresholds, "
+            "docs/planning.md)."
         )
     return "\n".join(lines)

@@ -23,7 +23,7 @@ from scipy import ndimage
 from glassgauge.camera import pixel_rays
 from glassgauge.plan.specs import CameraModel, ObjectSpec, StationSpec
 
-__all__ = ["PlateGeometry", "plate_geometry"]
+__all__ = ["PlateGeometry", "footprint_mm", "plate_geometry"]
 
 F64 = NDArray[np.float64]
 Mask = NDArray[np.bool_]
@@ -74,6 +74,19 @@ def _fresnel(cos_i: F64, cos_t: F64, n: float) -> F64:
     return 0.5 * (rs + rp)
 
 
+def footprint_mm(points_mm: F64) -> F64:
+    """Footprint of each pixel on a surface from the points its neighbours' rays meet, mm.
+
+    ``sqrt(|dB/du| |dB/dv|)`` by central differences of the (H, W, 3) map of
+    points: for a fronto-parallel board seen by a pinhole camera ``z / f``
+    everywhere (the obliquity of an off-axis ray cancels its longer range),
+    with the lens distortion and the plate's lateral shift where they apply.
+    """
+    du = np.linalg.norm(np.gradient(points_mm, axis=1), axis=-1)
+    dv = np.linalg.norm(np.gradient(points_mm, axis=0), axis=-1)
+    return np.asarray(np.sqrt(du * dv), dtype=np.float64)
+
+
 def plate_geometry(camera: CameraModel, obj: ObjectSpec, station: StationSpec) -> PlateGeometry:
     """Trace every pixel of ``camera`` through the plate ``obj`` to the boards of ``station``.
 
@@ -112,15 +125,13 @@ def plate_geometry(camera: CameraModel, obj: ObjectSpec, station: StationSpec) -
     transmission = (1.0 - r_f) ** 4
     boards, ranges, foot = [], [], []
     on_board = through.copy()
-    fpx = 0.5 * (intr.fx + intr.fy)
     for z_k in (station.near_mm, station.far_mm):
         with np.errstate(divide="ignore", invalid="ignore"):
             t_k = np.where(through, (z_k - a2[..., 2]) / v1[..., 2], z_k / v1[..., 2])
         start = np.where(through[..., None], a2, 0.0)
         b_k = start + t_k[..., None] * v1
         r_k = np.linalg.norm(b_k, axis=-1)
-        # Footprint of one pixel on the board (its ray meets the board at cos = V1_z).
-        px_mm = r_k / fpx / v1[..., 2]
+        px_mm = footprint_mm(b_k)
         margin = BOARD_EDGE_PX * px_mm
         inside = (np.abs(b_k[..., 0]) <= station.board_width_mm / 2 - margin) & (
             np.abs(b_k[..., 1]) <= station.board_height_mm / 2 - margin

@@ -19,8 +19,17 @@ one-frame ToF noise of the board's return through the glass
 
 with ``M = a_1m (rho_w - rho_b)/2 cos_b tau (1000/r)^2 MTF(1/P_px)`` the fringe
 modulation after pixel integration and lens blur and ``sigma_a`` the
-amplitude noise of one IR frame. Derivatives are central differences of the
-closed form itself.
+amplitude noise of one IR frame (the Gray position, ``0.12 w``, where the
+fringe is not readable). Derivatives are central differences of the closed
+form itself.
+
+What the pipeline keeps: the geometry's usable pixels
+(:mod:`glassgauge.plan.geometry`), times the probability that its region
+test keeps them (:func:`region_detection`, the thresholds of
+:class:`glassgauge.reconstruct.object_region.RegionParams`), times the
+fraction of the board seen through the plate that the decoder keeps; whether
+the decoder accepts each position's stack at all is the decoder's own answer
+on the model's IR stack (:mod:`glassgauge.plan.decodability`).
 """
 
 from __future__ import annotations
@@ -33,35 +42,29 @@ from numpy.typing import NDArray
 from scipy import ndimage
 from scipy.special import ndtr
 
-from glassgauge.patterns.decode import PHASE_MODEL_RMS_STRIPES
-from glassgauge.plan.geometry import PlateGeometry, plate_geometry
+from glassgauge.patterns.decode import GRAY_MODEL_RMS_STRIPES, PHASE_MODEL_RMS_STRIPES, DecodeParams
+from glassgauge.patterns.spec import BoardPatternSpec
+from glassgauge.plan.decodability import DecodeCheck, decode_check, relative_ir_noise
+from glassgauge.plan.geometry import PlateGeometry, footprint_mm, plate_geometry
 from glassgauge.plan.specs import CameraModel, ObjectSpec, StationSpec
 from glassgauge.reconstruct.closed_form import plate_closed_form_from_offsets
-from glassgauge.tof import distance_sigma_mm, phase_sigma_rad
+from glassgauge.reconstruct.object_region import RegionParams
+from glassgauge.tof import distance_sigma_mm
 
 __all__ = [
     "Prediction",
+    "board_decode_checks",
     "board_sigma_mm",
+    "board_spec",
     "depth_sigma_mm",
-    "gray_bit_snr",
     "ir_relative_noise",
     "mtf",
     "predict",
+    "region_detection",
     "thickness_jacobian",
 ]
 
 F64 = NDArray[np.float64]
-
-#: The pipeline marks a pixel as seen through glass when its excess path
-#: exceeds ``max(MIN_EXCESS_MM, 5 sigma_D)`` (``reconstruct.paths``).
-MIN_EXCESS_MM = 1.0
-DETECT_SIGMAS = 5.0
-
-#: Least contrast-to-noise of the finest Gray bit (pattern minus inverse) for
-#: the board to decode. Not derived: bracketed by the two simulated cases of
-#: the planning sweep at binning 2 (far board at 1000 mm: 0.61, decodes; at
-#: 1100 mm: 0.14, the decoder rejects the stack); docs/planning.md.
-MIN_GRAY_BIT_SNR = 0.5
 
 #: Finite-difference step of the Jacobians, mm (and index units / 1000).
 _H = 1e-3
@@ -83,14 +86,8 @@ def _amplitude(camera: CameraModel, reflectance: float, geo: PlateGeometry, posi
 
 
 def ir_relative_noise(amplitude: F64, camera: CameraModel) -> F64:
-    """Relative noise ``sigma_a / a`` of one IR frame: ``sqrt(sum_f sigma_phi_f^2) / F``.
-
-    The IR value is the mean over the ``F`` frequencies of the phasor
-    amplitudes; circular phasor noise gives each amplitude the noise
-    ``a sigma_phi_f``.
-    """
-    sig = phase_sigma_rad(np.maximum(amplitude, 1e-6), None, camera.tof)
-    return np.sqrt(np.sum(sig * sig, axis=0)) / sig.shape[0]
+    """Relative noise ``sigma_a / a`` of one IR frame (:func:`glassgauge.plan.decodability.relative_ir_noise`)."""
+    return relative_ir_noise(amplitude, camera.tof)
 
 
 def depth_sigma_mm(camera: CameraModel, station: StationSpec, geo: PlateGeometry) -> F64:
@@ -103,35 +100,126 @@ def board_sigma_mm(camera: CameraModel, station: StationSpec, geo: PlateGeometry
     """Fringe-decoded board-point noise per axis, shape (2, H, W) (x, y), mm.
 
     ``sigma_k = hypot(P_k/(2 pi) sqrt(2/K) sigma_a / M_k, 0.01 w_k)``; the
-    fringe's period on the image is ``P_px = P_k / footprint``.
+    fringe's period on the image is ``P_px = P_k / footprint``. Where the
+    fringe is not readable (``M_k <= min_snr sigma_a``, the decoder's test)
+    the pixel keeps its Gray position, ``sigma_k = w_k hypot(sigma_a / (2 a_half), 0.12)``
+    (bit minus inverse: noise ``sqrt(2) sigma_a`` on the modulation ``2 a_half``; the
+    ratio ``a_L / (a_L + a_R)`` halves its variance at mid-stripe).
     """
     a_mean = _amplitude(camera, 0.5 * (station.board_white + station.board_black), geo, position)
     a_half = _amplitude(camera, 0.5 * (station.board_white - station.board_black), geo, position)
     noise = ir_relative_noise(a_mean, camera) * a_mean
+    min_snr = DecodeParams().min_snr
     out = []
     for w in (station.stripe_x_mm, station.stripe_y_mm):
         period = station.phase_period_stripes * w
         m = a_half * mtf(geo.pixel_mm_at_board[position] / period, camera.lens_blur_sigma_px)
-        with np.errstate(divide="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore"):
             s_noise = period / (2.0 * math.pi) * math.sqrt(2.0 / station.phase_steps) * noise / m
-        out.append(np.hypot(s_noise, PHASE_MODEL_RMS_STRIPES * w))
+            s_gray = w * np.hypot(noise / (2.0 * a_half), GRAY_MODEL_RMS_STRIPES)
+        fringe = np.hypot(s_noise, PHASE_MODEL_RMS_STRIPES * w)
+        out.append(np.where(m > min_snr * noise, fringe, s_gray))
     return np.stack(out)
 
 
-def gray_bit_snr(camera: CameraModel, station: StationSpec, geo: PlateGeometry, position: int) -> F64:
-    """Contrast-to-noise of the finest Gray bit at a board position, per pixel.
+def board_spec(station: StationSpec) -> BoardPatternSpec:
+    """The board's patterns at ``station``: the project's board (inverses, white and black frames)."""
+    return BoardPatternSpec(
+        width_mm=station.board_width_mm,
+        height_mm=station.board_height_mm,
+        bits_x=station.bits_x,
+        bits_y=station.bits_y,
+        phase_steps=station.phase_steps,
+        phase_period_stripes=station.phase_period_stripes,
+    )
 
-    Bit minus inverse has the amplitude ``2 a_half MTF(footprint / (2 w))``
-    and the noise ``sqrt(2) sigma_a``; the smaller of the two axes.
+
+def board_decode_checks(
+    camera: CameraModel, station: StationSpec, geo: PlateGeometry
+) -> tuple[list[DecodeCheck], list[DecodeCheck]]:
+    """The decoder on the model's stack at each board position: seen directly, and through the plate.
+
+    Direct view: the median footprint (about ``z_k / f``, :func:`~glassgauge.plan.geometry.footprint_mm`) and return
+    ``a_1m rho V1_z (1000/r)^2`` of the pixels whose ray meets the board (the
+    reference recording, and most of the object's); through the plate: the
+    medians over the pixels whose exit ray meets both boards, with the
+    transmission ``tau`` (:mod:`glassgauge.plan.decodability`).
     """
-    a_mean = _amplitude(camera, 0.5 * (station.board_white + station.board_black), geo, position)
-    a_half = _amplitude(camera, 0.5 * (station.board_white - station.board_black), geo, position)
-    noise = math.sqrt(2.0) * ir_relative_noise(a_mean, camera) * a_mean
-    snr = []
-    for w in (station.stripe_x_mm, station.stripe_y_mm):
-        m = 2.0 * a_half * mtf(geo.pixel_mm_at_board[position] / (2.0 * w), camera.lens_blur_sigma_px)
-        snr.append(m / noise)
-    return np.minimum(snr[0], snr[1])
+    spec = board_spec(station)
+    vz = geo.rays[..., 2]
+    direct, through = [], []
+    for k, z_k in enumerate((station.near_mm, station.far_mm)):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            hit = geo.rays * (z_k / vz)[..., None]
+        inside = (np.abs(hit[..., 0]) <= station.board_width_mm / 2) & (
+            np.abs(hit[..., 1]) <= station.board_height_mm / 2
+        )
+        r = np.linalg.norm(hit[inside], axis=-1)
+        factor = float(np.median(vz[inside] * (1000.0 / r) ** 2)) * camera.amplitude_at_1m
+        levels = (factor * station.board_white, factor * station.board_black)
+        foot = float(np.median(footprint_mm(hit)[inside]))
+        direct.append(decode_check(spec, foot, camera.lens_blur_sigma_px, levels, camera.tof))
+        sel = geo.on_board
+        if not sel.any():
+            through.append(DecodeCheck(False, 0.0, 0.0, "no pixel sees the board through the plate"))
+            continue
+        rg = geo.board_range_mm[k][sel]
+        factor = float(np.median(geo.cos_board[sel] * geo.transmission[sel] * (1000.0 / rg) ** 2))
+        factor *= camera.amplitude_at_1m
+        levels = (factor * station.board_white, factor * station.board_black)
+        foot = float(np.median(geo.pixel_mm_at_board[k][sel]))
+        through.append(decode_check(spec, foot, camera.lens_blur_sigma_px, levels, camera.tof))
+    return direct, through
+
+
+def region_detection(
+    excess_mm: F64, sigma_mm: F64, transmission: F64, params: RegionParams | None = None
+) -> tuple[F64, bool]:
+    """Probability that the pipeline's region test (``reconstruct.object_region``) keeps each plate pixel.
+
+    With ``s`` the per-pixel standard uncertainty of ``E`` (frames averaged)
+    and ``s_M = sqrt(pi/2 s^2 / w^2)`` that of a ``w x w`` window median::
+
+        P = P_strong + (1 - P_strong) P_seed P_grow
+        P_strong = Phi((E - max(strong, k s)) / s)
+        P_grow   = Phi((E - max(grow, k s_M)) / s_M)
+        P_seed   = 1 - prod_windows (1 - Phi((E - max(seed, k s_M)) / s_M))
+
+    (the product over the ``n / w^2`` independent windows of the plate).
+    The region is confirmed when its median direct excess ``X ~ E`` is above
+    ``k`` sigma of that median (``sigma_X = sqrt(2) s``) and the board is
+    dimmed as glass dims it, median ``tau <= max_ir_ratio``; the second
+    returned value says whether both hold. Every pixel of a grown region is
+    kept whatever its own noise (a two-sided cut): no selection bias.
+
+    Parameters
+    ----------
+    excess_mm, sigma_mm, transmission : ndarray, shape (M,)
+        ``E``, its frame-averaged sigma and the two-way transmission of the plate's pixels.
+    params : RegionParams, optional
+        The pipeline's thresholds (defaults).
+
+    Returns
+    -------
+    probability : ndarray, shape (M,)
+    confirmed : bool
+    """
+    params = RegionParams() if params is None else params
+    if excess_mm.size == 0:
+        return np.zeros(0), False
+    k, w2 = params.n_sigma, float(params.window_px**2)
+    s = sigma_mm
+    s_m = np.sqrt(0.5 * math.pi * s * s / w2)
+    p_strong = ndtr((excess_mm - np.maximum(params.strong_mm, k * s)) / s)
+    p_grow = ndtr((excess_mm - np.maximum(params.grow_mm, k * s_m)) / s_m)
+    p_window = ndtr((excess_mm - np.maximum(params.seed_mm, k * s_m)) / s_m)
+    n_windows = max(1.0, excess_mm.size / w2)
+    p_seed = 1.0 - math.exp(n_windows * float(np.mean(np.log1p(-np.minimum(p_window, 1.0 - 1e-16)))))
+    prob = p_strong + (1.0 - p_strong) * p_seed * p_grow
+    sigma_x_median = math.sqrt(0.5 * math.pi * 2.0 * float(np.mean(s * s)) / excess_mm.size)
+    farther = float(np.median(excess_mm)) > k * sigma_x_median
+    dims = float(np.median(transmission)) <= params.max_ir_ratio
+    return prob, bool(farther and dims)
 
 
 def thickness_jacobian(geo: PlateGeometry, obj: ObjectSpec, mask: NDArray[np.bool_] | None = None) -> dict[str, F64]:
@@ -195,16 +283,21 @@ class Prediction:
         Fractions of those glass pixels lost because the refracted ray leaves
         through a side face, misses a board, or lies in the edge margin.
     detect_fraction : float
-        Mean probability that the pipeline's rule ``E > max(1 mm, 5 sigma_D)``
-        marks a usable pixel as glass (thin plates fall below it).
-    selection_bias_mm : float
-        Thickness bias of the pixels that rule keeps: ``dT/dE sigma phi(z) / Phi(z)``
-        (a property of the current code, not of the physics).
-    gray_snr_min : float
-        Least finest-Gray-bit contrast-to-noise over both boards (decodes above
-        :data:`MIN_GRAY_BIT_SNR`).
+        Mean probability that the pipeline's region test keeps a usable pixel
+        (:func:`region_detection`; 0 when the region is not confirmed).
+    decoded_fraction : float
+        Least fraction, over both positions, of the board seen through the
+        plate that the decoder keeps (:func:`board_decode_checks`).
+    measured_fraction : float
+        ``coverage * detect_fraction * decoded_fraction``: the predicted
+        measured fraction of the eroded glass.
+    decode_valid_fraction : float
+        Least fraction, over both positions, of the directly seen board that
+        the decoder keeps (0 where it refuses the stack).
     decodes : bool
-        ``gray_snr_min >= MIN_GRAY_BIT_SNR``.
+        The decoder accepts both positions' stacks seen directly.
+    decode_reason : str
+        The decoder's message for the first refused position, else empty.
     pixels : int
         Measured pixels.
     """
@@ -225,12 +318,14 @@ class Prediction:
     lost_board: float
     lost_margin: float
     detect_fraction: float
-    selection_bias_mm: float
-    gray_snr_min: float
+    decoded_fraction: float
+    measured_fraction: float
+    decode_valid_fraction: float
     decodes: bool
+    decode_reason: str
     pixels: int
 
-    def to_dict(self) -> dict[str, float | int | bool]:
+    def to_dict(self) -> dict[str, float | int | bool | str]:
         """Plain-JSON form."""
         return dict(self.__dict__)
 
@@ -245,10 +340,31 @@ def _median(x: F64) -> float:
     return float(np.median(x)) if x.size else float("nan")
 
 
+def _noise_terms(
+    camera: CameraModel, obj: ObjectSpec, station: StationSpec, geo: PlateGeometry, sel: NDArray[np.bool_]
+) -> dict[str, F64]:
+    """Per-pixel variances of the window-averaged thickness on ``sel`` (module docstring), and their inputs."""
+    w = station.window_px
+    count = ndimage.uniform_filter(geo.usable.astype(np.float64), w, mode="constant") * w * w
+    count = np.maximum(count[sel], 1.0)
+    jac = {k: v[:, 0] for k, v in thickness_jacobian(geo, obj, sel).items()}
+    sig_d = depth_sigma_mm(camera, station, geo)[sel]
+    sig_b = board_sigma_mm(camera, station, geo, 0)[:, sel]
+    return {
+        "depth": jac["dT/dE"] ** 2 * sig_d**2 / (station.n_frames * count),
+        "board": (jac["dT/dBx"] ** 2 * sig_b[0] ** 2 + jac["dT/dBy"] ** 2 * sig_b[1] ** 2) / count,
+        "index": (jac["dT/dn"] * obj.n_std) ** 2 + (jac["dT/dn_g"] * obj.n_group_std) ** 2,
+        "sigma_d": sig_d,
+        "sigma_b": np.sqrt(0.5 * (sig_b[0] ** 2 + sig_b[1] ** 2)),
+        "j_depth": np.abs(jac["dT/dE"]),
+        "j_board": np.sqrt(0.5 * (jac["dT/dBx"] ** 2 + jac["dT/dBy"] ** 2)),
+    }
+
+
 def predict(
     camera: CameraModel, obj: ObjectSpec, station: StationSpec, *, erode_px: int = 2
 ) -> Prediction:
-    """Predicted thickness RMSE and coverage of ``obj`` at ``station`` (module docstring).
+    """Predicted thickness RMSE, coverage and measured fraction of ``obj`` at ``station`` (module docstring).
 
     Parameters
     ----------
@@ -268,55 +384,51 @@ def predict(
         region = ndimage.binary_erosion(region, iterations=erode_px)
     n_region = int(region.sum())
     sel = geo.usable & region & np.isfinite(geo.excess_mm)
-    w = station.window_px
-    count = ndimage.uniform_filter(geo.usable.astype(np.float64), w, mode="constant") * w * w
-    count = np.maximum(count[sel], 1.0)
-    jac = {k: v[:, 0] for k, v in thickness_jacobian(geo, obj, sel).items()}
-    sig_d = depth_sigma_mm(camera, station, geo)[sel]
-    sig_b = board_sigma_mm(camera, station, geo, 0)[:, sel]
-    var_depth = jac["dT/dE"] ** 2 * sig_d**2 / (station.n_frames * count)
-    var_board = (jac["dT/dBx"] ** 2 * sig_b[0] ** 2 + jac["dT/dBy"] ** 2 * sig_b[1] ** 2) / count
-    var_index = (jac["dT/dn"] * obj.n_std) ** 2 + (jac["dT/dn_g"] * obj.n_group_std) ** 2
-    snr = np.minimum(gray_bit_snr(camera, station, geo, 0), gray_bit_snr(camera, station, geo, 1))
-    snr_min = float(np.min(snr[geo.on_board])) if geo.on_board.any() else float("nan")
-    # The pipeline's glass test on the frame-averaged excess path, and the bias it selects.
-    sig_mean = sig_d / math.sqrt(station.n_frames)
-    z = (geo.excess_mm[sel] - np.maximum(MIN_EXCESS_MM, DETECT_SIGMAS * sig_mean)) / sig_mean
-    detect = ndtr(z)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        # E[noise | kept] = sigma phi(z) / Phi(z): the kept pixels read a larger E.
-        lift = np.where(detect > 1e-12, sig_mean * np.exp(-0.5 * z * z) / math.sqrt(2 * math.pi) / detect, 0.0)
-    bias = jac["dT/dE"] * lift
+    v = _noise_terms(camera, obj, station, geo, sel)
+    # The region test sees the frame-averaged excess path of every usable pixel.
+    usable = geo.usable & np.isfinite(geo.excess_mm)
+    prob, confirmed = region_detection(
+        geo.excess_mm[usable],
+        depth_sigma_mm(camera, station, geo)[usable] / math.sqrt(station.n_frames),
+        geo.transmission[usable],
+    )
+    detect = float(np.mean(prob)) if confirmed and prob.size else 0.0
+    direct, through = board_decode_checks(camera, station, geo)
+    refused = [c.reason for c in direct if not c.decodes]
+    decoded = min(c.valid_fraction for c in through)
 
     def frac(mask: NDArray[np.bool_]) -> float:
         return float((mask & region).sum() / n_region) if n_region else float("nan")
 
-    def rms_on(v: F64) -> float:
-        return float(np.sqrt(np.mean(v))) if v.size else float("nan")
+    def rms_on(x: F64) -> float:
+        return float(np.sqrt(np.mean(x))) if x.size else float("nan")
 
-    def med(v: F64) -> float:
-        return _median(v) if v.size else float("nan")
+    def med(x: F64) -> float:
+        return _median(x) if x.size else float("nan")
 
+    coverage = frac(geo.usable)
     return Prediction(
         thickness_mm=obj.thickness_mm,
-        rmse_mm=rms_on(var_depth + var_board + var_index),
-        rmse_noise_mm=rms_on(var_depth + var_board),
-        depth_term_mm=rms_on(var_depth),
-        board_term_mm=rms_on(var_board),
-        index_term_mm=rms_on(var_index),
-        depth_term_1frame_mm=rms_on(var_depth * station.n_frames),
-        sigma_depth_frame_mm=med(sig_d),
-        sigma_board_mm=med(np.sqrt(0.5 * (sig_b[0] ** 2 + sig_b[1] ** 2))),
-        j_depth=med(np.abs(jac["dT/dE"])),
-        j_board=med(np.sqrt(0.5 * (jac["dT/dBx"] ** 2 + jac["dT/dBy"] ** 2))),
-        coverage=frac(geo.usable),
+        rmse_mm=rms_on(v["depth"] + v["board"] + v["index"]),
+        rmse_noise_mm=rms_on(v["depth"] + v["board"]),
+        depth_term_mm=rms_on(v["depth"]),
+        board_term_mm=rms_on(v["board"]),
+        index_term_mm=rms_on(v["index"]),
+        depth_term_1frame_mm=rms_on(v["depth"] * station.n_frames),
+        sigma_depth_frame_mm=med(v["sigma_d"]),
+        sigma_board_mm=med(v["sigma_b"]),
+        j_depth=med(v["j_depth"]),
+        j_board=med(v["j_board"]),
+        coverage=coverage,
         lost_exit=frac(geo.glass & ~geo.through),
         lost_board=frac(geo.through & ~geo.on_board),
         lost_margin=frac(geo.on_board & ~geo.usable),
-        detect_fraction=float(np.mean(detect)) if sel.any() else float("nan"),
-        selection_bias_mm=float(np.sum(detect * bias) / np.sum(detect)) if np.sum(detect) > 0 else float("nan"),
-        gray_snr_min=snr_min,
-        decodes=bool(snr_min >= MIN_GRAY_BIT_SNR),
+        detect_fraction=detect,
+        decoded_fraction=decoded,
+        measured_fraction=coverage * detect * decoded if n_region else float("nan"),
+        decode_valid_fraction=min(c.valid_fraction for c in direct),
+        decodes=not refused,
+        decode_reason=refused[0] if refused else "",
         pixels=int(sel.sum()),
     )
 

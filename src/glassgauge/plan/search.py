@@ -4,8 +4,8 @@ Candidates are every combination of the board sizes, bit counts, fringe
 periods and steps and board distances of :class:`SearchSpace`; a station is
 feasible when, for every thickness of the range, the predicted RMSE
 (:func:`glassgauge.plan.predict`, index term included) is at most the
-required accuracy, both boards decode, and the tile covers at least
-``min_coverage`` of its glass. Only the depth term depends on the frame
+required accuracy, both boards decode, and at least ``min_coverage`` of the
+tile's glass is predicted to be measured (``Prediction.measured_fraction``). Only the depth term depends on the frame
 count ``N`` (``var_T = d_1^2 / N + b^2 + i^2``), so the least ``N`` of the
 space that meets the accuracy is solved for, not searched. The cost is the
 board area first (what must be bought), then the board spacing, the
@@ -195,7 +195,7 @@ def plan_station(
         Required RMSE, mm.
     space : SearchSpace, optional
     min_coverage : float
-        Least fraction of a tile's glass that must be measured.
+        Least predicted measured fraction of a tile's glass.
     window_px : int
         Solver window.
     overlap : float
@@ -238,10 +238,10 @@ def plan_station(
         # Decoding hardly depends on the thickness: test the thinnest before computing the rest.
         order = sorted(thicknesses_mm)
         first = predict(camera, replace(tile_obj, thickness_mm=float(order[0])), st)
-        if not (first.decodes and first.coverage >= min_coverage):
+        if not (first.decodes and first.measured_fraction >= min_coverage):
             continue
         preds = [first] + [predict(camera, replace(tile_obj, thickness_mm=float(t)), st) for t in order[1:]]
-        if not all(p.decodes and p.coverage >= min_coverage for p in preds):
+        if not all(p.decodes and p.measured_fraction >= min_coverage for p in preds):
             continue
         # Only the depth term depends on the frame count: var = d1^2 / N + b^2 + i^2.
         fixed = max(p.board_term_mm**2 + p.index_term_mm**2 for p in preds)
