@@ -114,6 +114,14 @@ def run_case(scene: Scene, seed: int) -> dict[str, Any]:
         # What the measurement states: the median uncertainty and its budget's terms.
         rec["stated_uncertainty_mm"] = float(np.median(m.uncertainty_mm[kept])) if kept.any() else None
         rec["budget"] = dict(m.uncertainty_budget)
+        truth = point.capture.ground_truth if point.capture is not None else None
+        if truth is not None:
+            # The patcher's holes (the emitter's glare on the front face) are outside the noise model.
+            rest = kept & ~np.asarray(m.holes, dtype=bool)
+            err = (m.thickness_mm - truth.thickness_mm)[rest]
+            err = err[np.isfinite(err)]
+            rec["rmse_outside_holes_mm"] = float(np.sqrt(np.mean(err**2))) if err.size else None
+            rec["hole_fraction"] = float((kept & np.asarray(m.holes, dtype=bool)).sum() / max(int(region.sum()), 1))
     sim = rec["rmse_mm"]
     if rec["status"] == "ok" and sim is not None and math.isfinite(sim) and sim > 0:
         rec["ratio"] = pred.rmse_noise_mm / sim
@@ -129,16 +137,18 @@ def _f(x: Any, d: int = 4) -> str:
 def sweep_table(rows: Sequence[dict[str, Any]]) -> list[str]:
     lines = [
         "| case | value | predicted RMSE mm | simulated RMSE mm | bias mm | predicted / simulated | "
+        "simulated RMSE outside holes mm | measured holes | "
         "predicted measured fraction | simulated measured fraction | stated u mm (median) | coverage95 | "
         "decodes: predicted / simulated |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         p = r["predicted"]
         sim_ok = "yes" if r["status"] == "ok" else "no"
         lines.append(
             f"| {r['case']} | {r['value']:g} | {_f(p['rmse_noise_mm'])} | {_f(r['rmse_mm'])} | {_f(r['bias_mm'])} | "
-            f"{_f(r.get('ratio'), 2)} | {_f(p['measured_fraction'], 3)} | {_f(r['measured_fraction'], 3)} | "
+            f"{_f(r.get('ratio'), 2)} | {_f(r.get('rmse_outside_holes_mm'))} | {_f(r.get('hole_fraction'), 3)} | "
+            f"{_f(p['measured_fraction'], 3)} | {_f(r['measured_fraction'], 3)} | "
             f"{_f(r.get('stated_uncertainty_mm'))} | {_f(r['coverage95'], 3)} | "
             f"{'yes' if p['decodes'] else 'no'} / {sim_ok} |"
         )
@@ -149,8 +159,8 @@ def limit_table(rows: Sequence[dict[str, Any]]) -> list[str]:
     lines = [
         "| thickness mm | predicted RMSE mm | relative % | predicted coverage | lost: exit / margin | "
         "region test detect prob. | predicted measured fraction | simulated RMSE mm | bias mm | "
-        "simulated measured fraction | stated u mm | coverage95 | status |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "simulated measured fraction | outside holes mm | stated u mm | coverage95 | status |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         p = r["predicted"]
@@ -159,8 +169,8 @@ def limit_table(rows: Sequence[dict[str, Any]]) -> list[str]:
             f"| {t:g} | {_f(p['rmse_noise_mm'])} | {_f(100 * p['rmse_noise_mm'] / t, 2)} | {_f(p['coverage'], 3)} | "
             f"{_f(p['lost_exit'], 3)} / {_f(p['lost_margin'], 3)} | {_f(p['detect_fraction'], 3)} | "
             f"{_f(p['measured_fraction'], 3)} | {_f(r['rmse_mm'])} | {_f(r['bias_mm'])} | "
-            f"{_f(r['measured_fraction'], 3)} | {_f(r.get('stated_uncertainty_mm'))} | {_f(r['coverage95'], 3)} | "
-            f"{r['status']} |"
+            f"{_f(r['measured_fraction'], 3)} | {_f(r.get('rmse_outside_holes_mm'))} | "
+            f"{_f(r.get('stated_uncertainty_mm'))} | {_f(r['coverage95'], 3)} | {r['status']} |"
         )
     return lines
 

@@ -7,7 +7,9 @@ feasible when, for every thickness of the range, the predicted RMSE
 required accuracy, both boards decode, and at least ``min_coverage`` of the
 tile's glass is predicted to be measured (``Prediction.measured_fraction``). Only the depth term depends on the frame
 count ``N`` (``var_T = d_1^2 / N + b^2 + i^2``), so the least ``N`` of the
-space that meets the accuracy is solved for, not searched. The cost is the
+space that meets the accuracy is solved for, not searched; the candidates are
+screened at the largest ``N`` (the glass test improves with ``N`` too) and the
+solved ``N`` is raised until the predicted measured fraction holds. The cost is the
 board area first (what must be bought), then the board spacing, the
 patterns, the distance, and the frames.
 """
@@ -222,7 +224,7 @@ def plan_station(
         st = StationSpec(
             near_mm=near, far_mm=near + spacing, board_width_mm=bw, board_height_mm=bh,
             bits_x=bits, bits_y=bits, phase_steps=steps, phase_period_stripes=period,
-            n_frames=1, window_px=window_px,
+            n_frames=max(space.frames), window_px=window_px,
         )
         if st.far_mm <= camera.max_range_mm:
             candidates.append(st)
@@ -247,11 +249,13 @@ def plan_station(
         fixed = max(p.board_term_mm**2 + p.index_term_mm**2 for p in preds)
         need = max(p.depth_term_1frame_mm**2 for p in preds)
         room = accuracy_mm**2 - fixed
-        frames = next((f for f in space.frames if room > 0 and need / f <= room), None)
-        if frames is not None:
+        # The glass test also sees the frame-averaged noise: the least N that meets both.
+        for frames in (f for f in space.frames if room > 0 and need / f <= room):
             st_f = replace(st, n_frames=frames)
-            tiles = tile_layout(camera, obj, st_f, overlap=overlap)
-            return Plan(st_f, _final(camera, tile_obj, st_f, thicknesses_mm), tiles, True, "", evaluated)
+            final = _final(camera, tile_obj, st_f, thicknesses_mm)
+            if all(p.measured_fraction >= min_coverage for p in final):
+                tiles = tile_layout(camera, obj, st_f, overlap=overlap)
+                return Plan(st_f, final, tiles, True, "", evaluated)
         worst = math.sqrt(fixed + need / space.frames[-1])
         if best is None or worst < best[0]:
             best = (worst, replace(st, n_frames=space.frames[-1]))
