@@ -43,7 +43,8 @@ class PlateGeometry:
     glass : pixels whose ray enters the front face.
     through : glass pixels whose refracted ray leaves through the back face.
     on_board : through pixels whose exit ray meets the patterned area of both boards, inside the decode margin.
-    usable : on_board pixels farther than ``edge_margin_px`` from any other pixel (the solver's margin).
+    usable : on_board pixels whose whole area is on_board (no 8-neighbour off it) and that lie
+        farther than ``edge_margin_px`` from any pixel that is not (the solver's margin).
     excess_mm, offset_mm, path_mm : ``E``, ``o``, ``D`` (NaN off the glass).
     board_range_mm : ``|B_1|`` and ``|B_2|`` stacked, shape (2, H, W).
     cos_incidence : cosine of the incidence angle on the front face.
@@ -145,10 +146,12 @@ def plate_geometry(camera: CameraModel, obj: ObjectSpec, station: StationSpec) -
     d = s + ng * length + np.linalg.norm(b1 - a2, axis=-1)
     excess = np.where(through, d - p, np.nan)
     offset = np.where(through[..., None], b1 - p[..., None] * v1, np.nan)
-    usable = on_board.copy()
+    # A pixel integrates its whole area: where an 8-neighbour's centre reads another surface, part
+    # of its own area does too (a mixed return the pipeline does not use).
+    usable = ndimage.binary_erosion(on_board, structure=np.ones((3, 3), bool), border_value=0)
     if station.edge_margin_px > 0:
-        # Beside any pixel that reads another surface the blur mixes returns (the solver's margin).
-        usable &= ~ndimage.binary_dilation(~on_board, iterations=station.edge_margin_px)
+        # Beside a mixed pixel the blur still mixes returns (the solver's margin).
+        usable &= ~ndimage.binary_dilation(~usable, iterations=station.edge_margin_px)
     return PlateGeometry(
         rays=v1,
         glass=glass,
