@@ -10,6 +10,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from glassgauge.errors import GlassgaugeError
 from glassgauge.patterns.spec import BoardPatternSpec
@@ -142,6 +143,19 @@ def test_region_test_keeps_thin_and_thick_plates_and_needs_the_ir_dimming() -> N
     p1 = predict(CAM2, ObjectSpec(thickness_mm=1.0), StationSpec())
     assert p1.detect_fraction > 0.99
     assert p1.measured_fraction == pytest.approx(p1.coverage * p1.detect_fraction * p1.decoded_fraction)
+
+
+def test_usable_pixels_keep_clear_of_the_mixed_outline() -> None:
+    # The outline's pixels straddle glass and frame (mixed); the solver's margin counts from them.
+    obj = ObjectSpec(thickness_mm=5.0)
+    bare = plate_geometry(CAM2, obj, StationSpec(edge_margin_px=0))
+    depth = ndimage.distance_transform_cdt(bare.on_board, metric="chessboard")
+    # Without the solver's margin: exactly the pixels whose 8 neighbours all see the board through glass.
+    np.testing.assert_array_equal(bare.usable, bare.on_board & (depth >= 2))
+    geo = plate_geometry(CAM2, obj, StationSpec(edge_margin_px=2))
+    assert geo.usable.any()
+    assert depth[geo.usable].min() == 3
+    assert not (geo.usable & ~bare.usable).any()
 
 
 def test_footprint_on_a_fronto_parallel_board_is_z_over_f() -> None:

@@ -1,7 +1,9 @@
 """Measurement planning: predicted thickness accuracy and the station that reaches it.
 
 :func:`predict` propagates the camera's ToF noise and the board decoder's
-position noise through the plate closed form (docs/planning.md);
+position noise through the plate closed form and predicts what the pipeline
+keeps (its region test, and the decoder itself run on the model's IR stack,
+:mod:`glassgauge.plan.decodability`) (docs/planning.md);
 :func:`plan_station` searches board distances and size, pattern bits, fringe
 period and frame count for the cheapest station that meets a required RMSE,
 and :func:`tile_layout` splits a panel larger than the view into tiles.
