@@ -116,9 +116,27 @@ def render_stack(
     tof: ToFProfile,
     seed: int = 0,
 ) -> F32Stack:
-    """The model's noisy IR stack of a fronto-parallel board, shape (P, ny, nx) (module docstring).
+    """The model's noisy IR stack of a fronto-parallel board (module docstring).
 
-    ``levels`` are the white and black board's IR amplitudes ``(a_w, a_b)``.
+    Parameters
+    ----------
+    spec : BoardPatternSpec
+        The board's patterns.
+    footprint_mm : float
+        Pixel footprint on the board (the pixel pitch of the rendered view), mm.
+    blur_sigma_px : float
+        Lens blur, pixels.
+    levels : (float, float)
+        IR amplitudes ``(a_w, a_b)`` of the white and the black board.
+    tof : ToFProfile
+        Sensor noise model of the IR noise.
+    seed : int
+        Seed of the noise.
+
+    Returns
+    -------
+    ndarray of float32, shape (P, ny, nx)
+        In ``spec.pattern_names()`` order; at most :data:`MAX_PIXELS` per axis.
     """
     a_w, a_b = levels
     # Pixel centres one footprint inside the board (the image sees only the patterned area), at most
@@ -141,7 +159,6 @@ def render_stack(
         sigma = relative_ir_noise(ir, tof) * ir
         frames.append(ir + rng.standard_normal((ny, nx)) * sigma)
     return np.asarray(np.stack(frames), dtype=np.float32)
-
 
 
 @lru_cache(maxsize=256)

@@ -154,11 +154,14 @@ def board_decode_checks(
         inside = (np.abs(hit[..., 0]) <= station.board_width_mm / 2) & (
             np.abs(hit[..., 1]) <= station.board_height_mm / 2
         )
-        r = np.linalg.norm(hit[inside], axis=-1)
-        factor = float(np.median(vz[inside] * (1000.0 / r) ** 2)) * camera.amplitude_at_1m
-        levels = (factor * station.board_white, factor * station.board_black)
-        foot = float(np.median(footprint_mm(hit)[inside]))
-        direct.append(decode_check(spec, foot, camera.lens_blur_sigma_px, levels, camera.tof))
+        if not inside.any():
+            direct.append(DecodeCheck(False, 0.0, 0.0, f"the board at {z_k:g} mm is not in view"))
+        else:
+            r = np.linalg.norm(hit[inside], axis=-1)
+            factor = float(np.median(vz[inside] * (1000.0 / r) ** 2)) * camera.amplitude_at_1m
+            levels = (factor * station.board_white, factor * station.board_black)
+            foot = float(np.median(footprint_mm(hit)[inside]))
+            direct.append(decode_check(spec, foot, camera.lens_blur_sigma_px, levels, camera.tof))
         sel = geo.on_board
         if not sel.any():
             through.append(DecodeCheck(False, 0.0, 0.0, "no pixel sees the board through the plate"))
@@ -290,7 +293,8 @@ class Prediction:
         plate that the decoder keeps (:func:`board_decode_checks`).
     measured_fraction : float
         ``coverage * detect_fraction * decoded_fraction``: the predicted
-        measured fraction of the eroded glass.
+        measured fraction of the eroded glass (0 where a position's stack is
+        refused).
     decode_valid_fraction : float
         Least fraction, over both positions, of the directly seen board that
         the decoder keeps (0 where it refuses the stack).
@@ -425,7 +429,8 @@ def predict(
         lost_margin=frac(geo.on_board & ~geo.usable),
         detect_fraction=detect,
         decoded_fraction=decoded,
-        measured_fraction=coverage * detect * decoded if n_region else float("nan"),
+        # A refused stack refuses the capture: nothing is measured.
+        measured_fraction=(coverage * detect * decoded if not refused else 0.0) if n_region else float("nan"),
         decode_valid_fraction=min(c.valid_fraction for c in direct),
         decodes=not refused,
         decode_reason=refused[0] if refused else "",
