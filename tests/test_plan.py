@@ -12,8 +12,10 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
+from glassgauge.cli import main
 from glassgauge.errors import GlassgaugeError
 from glassgauge.patterns.spec import BoardPatternSpec
+from glassgauge.pipeline import MeasureParams, measure
 from glassgauge.plan import (
     ObjectSpec,
     SearchSpace,
@@ -28,6 +30,8 @@ from glassgauge.plan.decodability import decode_check
 from glassgauge.plan.model import board_sigma_mm, mtf, region_detection, thickness_jacobian
 from glassgauge.reconstruct.closed_form import plate_closed_form_from_offsets
 from glassgauge.reconstruct.object_region import RegionParams
+from glassgauge.simulate import builtin_scene, simulate_capture
+from glassgauge.simulate.objects import PlateObject
 
 CAM2 = camera_model("kinect_v2", 4)  # 128 x 106: fast
 CAM_B2 = camera_model("kinect_v2", 2)  # the planning sweep's binning, where the default board decodes
@@ -245,8 +249,6 @@ def test_cli_json_and_bad_input() -> None:
 
 
 def test_cli_bad_options_name_the_option(capsys: pytest.CaptureFixture[str]) -> None:
-    from glassgauge.cli import main
-
     base = ["plan", "--object-height-mm", "200", "--thickness-mm", "5", "--accuracy-mm", "0.07"]
     for extra, option in (
         (["--object-width-mm", "-3"], "--object-width-mm"),
@@ -260,10 +262,6 @@ def test_cli_bad_options_name_the_option(capsys: pytest.CaptureFixture[str]) -> 
 
 def test_prediction_matches_a_small_simulation() -> None:
     """Predicted against simulated RMSE of a 10 mm plate at 2x binning, 10 frames (the bench does the sweep)."""
-    from glassgauge.pipeline import MeasureParams, measure
-    from glassgauge.simulate import builtin_scene, simulate_capture
-    from glassgauge.simulate.objects import PlateObject
-
     scene = builtin_scene("plate30").with_options(downsample=2, n_frames=10)
     obj = scene.object
     assert isinstance(obj, PlateObject)
@@ -279,3 +277,18 @@ def test_prediction_matches_a_small_simulation() -> None:
     cam = replace(CAM_B2, lens_blur_sigma_px=scene.sensor.lens_blur_sigma_px)
     pred = predict(cam, ObjectSpec(thickness_mm=10.0, tilt_deg=5.0), StationSpec(n_frames=10))
     assert 0.5 < pred.rmse_noise_mm / sim < 1.5
+
+
+@pytest.mark.slow
+def test_simulated_far_board_is_refused_where_the_model_says() -> None:
+    """Binning 2, far board at 1100 mm: predicted refused, and the measurement refuses the capture's stack."""
+    scene = builtin_scene("plate30").with_options(downsample=2, n_frames=2)
+    near, far = scene.positions[0], scene.positions[1]
+    stage = None if far.stage_mm is None or near.stage_mm is None else near.stage_mm + 250.0
+    scene = replace(scene, positions=(near, replace(far, distance_mm=near.distance_mm + 250.0, stage_mm=stage)))
+    cam = replace(CAM_B2, lens_blur_sigma_px=scene.sensor.lens_blur_sigma_px)
+    pred = predict(cam, ObjectSpec(thickness_mm=30.0, tilt_deg=5.0), StationSpec(far_mm=1100.0, n_frames=2))
+    assert not pred.decodes and pred.measured_fraction == 0.0
+    capture = simulate_capture(scene, seed=0)
+    with pytest.raises(GlassgaugeError, match="ir: "):
+        measure(capture, MeasureParams(seed=0))
