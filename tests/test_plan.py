@@ -10,8 +10,12 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
+from glassgauge.cli import main
 from glassgauge.errors import GlassgaugeError
+from glassgauge.patterns.spec import BoardPatternSpec
+from glassgauge.pipeline import MeasureParams, measure
 from glassgauge.plan import (
     ObjectSpec,
     SearchSpace,
@@ -22,8 +26,12 @@ from glassgauge.plan import (
     predict,
     tile_layout,
 )
-from glassgauge.plan.model import board_sigma_mm, mtf, thickness_jacobian
+from glassgauge.plan.decodability import decode_check
+from glassgauge.plan.model import board_sigma_mm, mtf, region_detection, thickness_jacobian
 from glassgauge.reconstruct.closed_form import plate_closed_form_from_offsets
+from glassgauge.reconstruct.object_region import RegionParams
+from glassgauge.simulate import builtin_scene, simulate_capture
+from glassgauge.simulate.objects import PlateObject
 
 CAM2 = camera_model("kinect_v2", 4)  # 128 x 106: fast
 CAM_B2 = camera_model("kinect_v2", 2)  # the planning sweep's binning, where the default board decodes
@@ -121,11 +129,73 @@ def test_tile_layout_covers_the_panel_with_overlap() -> None:
     assert one.count == 1
 
 
-def test_thin_plates_fall_below_the_pipelines_glass_test() -> None:
+def test_region_test_keeps_thin_and_thick_plates_and_needs_the_ir_dimming() -> None:
+    params = RegionParams()
+    s = np.full(400, 0.25)  # one frame-averaged path sigma, mm
+    tau = np.full(400, 0.845)
+    # 1 mm of glass (E ~ 0.52 mm) is below the per-pixel test but the window median seeds and grows it.
+    thin, ok = region_detection(np.full(400, 0.52), s, tau, params)
+    assert ok and np.all(thin > 0.99)
+    thick, ok = region_detection(np.full(400, 40.0), s, tau, params)
+    assert ok and np.all(thick == pytest.approx(1.0))
+    # No excess at all: neither the per-pixel test nor a window median passes.
+    none, _ = region_detection(np.zeros(400), s, tau, params)
+    assert np.all(none < 1e-6)
+    # A region that does not dim the board (tau above max_ir_ratio) is not glass.
+    _, coated = region_detection(np.full(400, 5.0), s, np.full(400, 0.99), params)
+    assert not coated
     p1 = predict(CAM2, ObjectSpec(thickness_mm=1.0), StationSpec())
-    p10 = predict(CAM2, ObjectSpec(thickness_mm=10.0), StationSpec())
-    assert p1.detect_fraction < 0.1 < 0.99 < p10.detect_fraction
-    assert p10.selection_bias_mm == pytest.approx(0.0, abs=1e-6)
+    assert p1.detect_fraction > 0.99
+    assert p1.measured_fraction == pytest.approx(p1.coverage * p1.detect_fraction * p1.decoded_fraction)
+
+
+def test_usable_pixels_keep_clear_of_the_mixed_outline() -> None:
+    # The outline's pixels straddle glass and frame (mixed); the solver's margin counts from them.
+    obj = ObjectSpec(thickness_mm=5.0)
+    bare = plate_geometry(CAM2, obj, StationSpec(edge_margin_px=0))
+    depth = ndimage.distance_transform_cdt(bare.on_board, metric="chessboard")
+    # Without the solver's margin: exactly the pixels whose 8 neighbours all see the board through glass.
+    np.testing.assert_array_equal(bare.usable, bare.on_board & (depth >= 2))
+    geo = plate_geometry(CAM2, obj, StationSpec(edge_margin_px=2))
+    assert geo.usable.any()
+    assert depth[geo.usable].min() == 3
+    assert not (geo.usable & ~bare.usable).any()
+
+
+def test_footprint_on_a_fronto_parallel_board_is_z_over_f() -> None:
+    # A pinhole camera: the board point of pixel u is z (u - cx) / fx, so the footprint is z / f everywhere.
+    cam = replace(CAM2, intrinsics=replace(CAM2.intrinsics, dist=(0.0, 0.0, 0.0, 0.0, 0.0)))
+    geo = plate_geometry(cam, ObjectSpec(width_mm=1.0, height_mm=1.0, distance_mm=600.0), StationSpec())
+    foot = geo.pixel_mm_at_board[0][~geo.glass]
+    f = math.sqrt(cam.camera.fx * cam.camera.fy)
+    np.testing.assert_allclose(foot, 850.0 / f, rtol=1e-6)
+
+
+def test_the_decoder_on_the_models_stack_refuses_a_board_too_far_for_its_stripes() -> None:
+    # Binning 2: the default board's 3.75 mm stripes decode at 1000 mm (footprint 5.5 mm), not at 1100 mm.
+    fpx = 0.5 * (CAM_B2.camera.fx + CAM_B2.camera.fy)
+    spec = BoardPatternSpec()
+    out = {}
+    for z in (1000.0, 1100.0):
+        a = CAM_B2.amplitude_at_1m * (1000.0 / z) ** 2
+        out[z] = decode_check(spec, z / fpx, CAM_B2.lens_blur_sigma_px, (0.85 * a, 0.08 * a), CAM_B2.tof)
+    assert out[1000.0].decodes and out[1000.0].valid_fraction > 0.9 and out[1000.0].fringe_fraction > 0.9
+    assert not out[1100.0].decodes and out[1100.0].valid_fraction == 0.0 and "ir:" in out[1100.0].reason
+    # A coarser board (6 bits: stripes twice as wide) decodes at 1100 mm.
+    a = CAM_B2.amplitude_at_1m * (1000.0 / 1100.0) ** 2
+    coarse = decode_check(BoardPatternSpec(bits_x=6, bits_y=6), 1100.0 / fpx, CAM_B2.lens_blur_sigma_px,
+                          (0.85 * a, 0.08 * a), CAM_B2.tof)
+    assert coarse.decodes
+    with pytest.raises(GlassgaugeError, match="footprint_mm"):
+        decode_check(spec, 0.0, 0.6, (1.0, 0.1), CAM_B2.tof)
+
+
+def test_unreadable_fringes_leave_the_gray_position() -> None:
+    obj = ObjectSpec()
+    geo = plate_geometry(CAM2, obj, StationSpec())
+    # 16-step fringes of one stripe (3.75 mm) at a 10.8 mm footprint: blurred out, the Gray error 0.12 w is left.
+    fine = board_sigma_mm(CAM2, StationSpec(phase_period_stripes=1), geo)
+    assert np.all(fine[1, geo.usable] >= 0.12 * StationSpec().stripe_y_mm - 1e-12)
 
 
 def test_plan_station_meets_the_accuracy_or_says_why() -> None:
@@ -179,8 +249,6 @@ def test_cli_json_and_bad_input() -> None:
 
 
 def test_cli_bad_options_name_the_option(capsys: pytest.CaptureFixture[str]) -> None:
-    from glassgauge.cli import main
-
     base = ["plan", "--object-height-mm", "200", "--thickness-mm", "5", "--accuracy-mm", "0.07"]
     for extra, option in (
         (["--object-width-mm", "-3"], "--object-width-mm"),
@@ -194,10 +262,6 @@ def test_cli_bad_options_name_the_option(capsys: pytest.CaptureFixture[str]) -> 
 
 def test_prediction_matches_a_small_simulation() -> None:
     """Predicted against simulated RMSE of a 10 mm plate at 2x binning, 10 frames (the bench does the sweep)."""
-    from glassgauge.pipeline import MeasureParams, measure
-    from glassgauge.simulate import builtin_scene, simulate_capture
-    from glassgauge.simulate.objects import PlateObject
-
     scene = builtin_scene("plate30").with_options(downsample=2, n_frames=10)
     obj = scene.object
     assert isinstance(obj, PlateObject)
@@ -213,3 +277,18 @@ def test_prediction_matches_a_small_simulation() -> None:
     cam = replace(CAM_B2, lens_blur_sigma_px=scene.sensor.lens_blur_sigma_px)
     pred = predict(cam, ObjectSpec(thickness_mm=10.0, tilt_deg=5.0), StationSpec(n_frames=10))
     assert 0.5 < pred.rmse_noise_mm / sim < 1.5
+
+
+@pytest.mark.slow
+def test_simulated_far_board_is_refused_where_the_model_says() -> None:
+    """Binning 2, far board at 1100 mm: predicted refused, and the measurement refuses the capture's stack."""
+    scene = builtin_scene("plate30").with_options(downsample=2, n_frames=2)
+    near, far = scene.positions[0], scene.positions[1]
+    stage = None if far.stage_mm is None or near.stage_mm is None else near.stage_mm + 250.0
+    scene = replace(scene, positions=(near, replace(far, distance_mm=near.distance_mm + 250.0, stage_mm=stage)))
+    cam = replace(CAM_B2, lens_blur_sigma_px=scene.sensor.lens_blur_sigma_px)
+    pred = predict(cam, ObjectSpec(thickness_mm=30.0, tilt_deg=5.0), StationSpec(far_mm=1100.0, n_frames=2))
+    assert not pred.decodes and pred.measured_fraction == 0.0
+    capture = simulate_capture(scene, seed=0)
+    with pytest.raises(GlassgaugeError, match="ir: "):
+        measure(capture, MeasureParams(seed=0))

@@ -23,7 +23,7 @@ from scipy import ndimage
 from glassgauge.camera import pixel_rays
 from glassgauge.plan.specs import CameraModel, ObjectSpec, StationSpec
 
-__all__ = ["PlateGeometry", "plate_geometry"]
+__all__ = ["PlateGeometry", "footprint_mm", "plate_geometry"]
 
 F64 = NDArray[np.float64]
 Mask = NDArray[np.bool_]
@@ -43,7 +43,8 @@ class PlateGeometry:
     glass : pixels whose ray enters the front face.
     through : glass pixels whose refracted ray leaves through the back face.
     on_board : through pixels whose exit ray meets the patterned area of both boards, inside the decode margin.
-    usable : on_board pixels farther than ``edge_margin_px`` from any other pixel (the solver's margin).
+    usable : on_board pixels whose whole area is on_board (no 8-neighbour off it) and that lie
+        farther than ``edge_margin_px`` from any pixel that is not (the solver's margin).
     excess_mm, offset_mm, path_mm : ``E``, ``o``, ``D`` (NaN off the glass).
     board_range_mm : ``|B_1|`` and ``|B_2|`` stacked, shape (2, H, W).
     cos_incidence : cosine of the incidence angle on the front face.
@@ -72,6 +73,19 @@ def _fresnel(cos_i: F64, cos_t: F64, n: float) -> F64:
     rs = ((cos_i - n * cos_t) / (cos_i + n * cos_t)) ** 2
     rp = ((cos_t - n * cos_i) / (cos_t + n * cos_i)) ** 2
     return 0.5 * (rs + rp)
+
+
+def footprint_mm(points_mm: F64) -> F64:
+    """Footprint of each pixel on a surface from the points its neighbours' rays meet, mm.
+
+    ``sqrt(|dB/du| |dB/dv|)`` by central differences of the (H, W, 3) map of
+    points: for a fronto-parallel board seen by a pinhole camera ``z / f``
+    everywhere (the obliquity of an off-axis ray cancels its longer range),
+    with the lens distortion and the plate's lateral shift where they apply.
+    """
+    du = np.linalg.norm(np.gradient(points_mm, axis=1), axis=-1)
+    dv = np.linalg.norm(np.gradient(points_mm, axis=0), axis=-1)
+    return np.asarray(np.sqrt(du * dv), dtype=np.float64)
 
 
 def plate_geometry(camera: CameraModel, obj: ObjectSpec, station: StationSpec) -> PlateGeometry:
@@ -112,15 +126,13 @@ def plate_geometry(camera: CameraModel, obj: ObjectSpec, station: StationSpec) -
     transmission = (1.0 - r_f) ** 4
     boards, ranges, foot = [], [], []
     on_board = through.copy()
-    fpx = 0.5 * (intr.fx + intr.fy)
     for z_k in (station.near_mm, station.far_mm):
         with np.errstate(divide="ignore", invalid="ignore"):
             t_k = np.where(through, (z_k - a2[..., 2]) / v1[..., 2], z_k / v1[..., 2])
         start = np.where(through[..., None], a2, 0.0)
         b_k = start + t_k[..., None] * v1
         r_k = np.linalg.norm(b_k, axis=-1)
-        # Footprint of one pixel on the board (its ray meets the board at cos = V1_z).
-        px_mm = r_k / fpx / v1[..., 2]
+        px_mm = footprint_mm(b_k)
         margin = BOARD_EDGE_PX * px_mm
         inside = (np.abs(b_k[..., 0]) <= station.board_width_mm / 2 - margin) & (
             np.abs(b_k[..., 1]) <= station.board_height_mm / 2 - margin
@@ -134,10 +146,12 @@ def plate_geometry(camera: CameraModel, obj: ObjectSpec, station: StationSpec) -
     d = s + ng * length + np.linalg.norm(b1 - a2, axis=-1)
     excess = np.where(through, d - p, np.nan)
     offset = np.where(through[..., None], b1 - p[..., None] * v1, np.nan)
-    usable = on_board.copy()
+    # A pixel integrates its whole area: where an 8-neighbour's centre reads another surface, part
+    # of its own area does too (a mixed return the pipeline does not use).
+    usable = ndimage.binary_erosion(on_board, structure=np.ones((3, 3), bool), border_value=0)
     if station.edge_margin_px > 0:
-        # Beside any pixel that reads another surface the blur mixes returns (the solver's margin).
-        usable &= ~ndimage.binary_dilation(~on_board, iterations=station.edge_margin_px)
+        # Beside a mixed pixel the blur still mixes returns (the solver's margin).
+        usable &= ~ndimage.binary_dilation(~usable, iterations=station.edge_margin_px)
     return PlateGeometry(
         rays=v1,
         glass=glass,

@@ -4,10 +4,12 @@ Candidates are every combination of the board sizes, bit counts, fringe
 periods and steps and board distances of :class:`SearchSpace`; a station is
 feasible when, for every thickness of the range, the predicted RMSE
 (:func:`glassgauge.plan.predict`, index term included) is at most the
-required accuracy, both boards decode, and the tile covers at least
-``min_coverage`` of its glass. Only the depth term depends on the frame
+required accuracy, both boards decode, and at least ``min_coverage`` of the
+tile's glass is predicted to be measured (``Prediction.measured_fraction``). Only the depth term depends on the frame
 count ``N`` (``var_T = d_1^2 / N + b^2 + i^2``), so the least ``N`` of the
-space that meets the accuracy is solved for, not searched. The cost is the
+space that meets the accuracy is solved for, not searched; the candidates are
+screened at the largest ``N`` (the glass test improves with ``N`` too) and the
+solved ``N`` is raised until the predicted measured fraction holds. The cost is the
 board area first (what must be bought), then the board spacing, the
 patterns, the distance, and the frames.
 """
@@ -195,7 +197,7 @@ def plan_station(
         Required RMSE, mm.
     space : SearchSpace, optional
     min_coverage : float
-        Least fraction of a tile's glass that must be measured.
+        Least predicted measured fraction of a tile's glass.
     window_px : int
         Solver window.
     overlap : float
@@ -222,7 +224,7 @@ def plan_station(
         st = StationSpec(
             near_mm=near, far_mm=near + spacing, board_width_mm=bw, board_height_mm=bh,
             bits_x=bits, bits_y=bits, phase_steps=steps, phase_period_stripes=period,
-            n_frames=1, window_px=window_px,
+            n_frames=max(space.frames), window_px=window_px,
         )
         if st.far_mm <= camera.max_range_mm:
             candidates.append(st)
@@ -238,20 +240,22 @@ def plan_station(
         # Decoding hardly depends on the thickness: test the thinnest before computing the rest.
         order = sorted(thicknesses_mm)
         first = predict(camera, replace(tile_obj, thickness_mm=float(order[0])), st)
-        if not (first.decodes and first.coverage >= min_coverage):
+        if not (first.decodes and first.measured_fraction >= min_coverage):
             continue
         preds = [first] + [predict(camera, replace(tile_obj, thickness_mm=float(t)), st) for t in order[1:]]
-        if not all(p.decodes and p.coverage >= min_coverage for p in preds):
+        if not all(p.decodes and p.measured_fraction >= min_coverage for p in preds):
             continue
         # Only the depth term depends on the frame count: var = d1^2 / N + b^2 + i^2.
         fixed = max(p.board_term_mm**2 + p.index_term_mm**2 for p in preds)
         need = max(p.depth_term_1frame_mm**2 for p in preds)
         room = accuracy_mm**2 - fixed
-        frames = next((f for f in space.frames if room > 0 and need / f <= room), None)
-        if frames is not None:
+        # The glass test also sees the frame-averaged noise: the least N that meets both.
+        for frames in (f for f in space.frames if room > 0 and need / f <= room):
             st_f = replace(st, n_frames=frames)
-            tiles = tile_layout(camera, obj, st_f, overlap=overlap)
-            return Plan(st_f, _final(camera, tile_obj, st_f, thicknesses_mm), tiles, True, "", evaluated)
+            final = _final(camera, tile_obj, st_f, thicknesses_mm)
+            if all(p.measured_fraction >= min_coverage for p in final):
+                tiles = tile_layout(camera, obj, st_f, overlap=overlap)
+                return Plan(st_f, final, tiles, True, "", evaluated)
         worst = math.sqrt(fixed + need / space.frames[-1])
         if best is None or worst < best[0]:
             best = (worst, replace(st, n_frames=space.frames[-1]))
