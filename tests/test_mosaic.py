@@ -78,18 +78,21 @@ def test_stitch_places_tiles_on_truth():
     assert np.allclose(panel.uncertainty_mm[both], 0.05 / np.sqrt(2), rtol=0.05)
 
 
-def test_overlap_chi2_near_one_with_right_sigma_and_large_with_a_biased_tile():
+def test_overlap_chi2_near_one_with_right_sigma_and_a_biased_tile_fails_the_mean_test():
     rng = np.random.default_rng(2)
     good = stitch_tiles(two_tiles(rng), np.array([1.0, 0.0, 0.0]), spacing_mm=4.0, independent_mm=50.0)
     (o,) = good.overlaps
     assert o.n_points > 20
     assert 0.6 < o.chi2_reduced < 1.5
-    assert o.consistent
+    assert o.consistent and o.mean_p_value > 1e-3
     bad = stitch_tiles(two_tiles(rng, bias=0.3), np.array([1.0, 0.0, 0.0]), spacing_mm=4.0, independent_mm=50.0)
     (o,) = bad.overlaps
-    assert o.chi2_reduced > 10
+    # A tile-wise offset is one error for all points: the scatter about the mean is unchanged, the mean is not.
+    assert 0.6 < o.chi2_reduced < 1.5
+    assert o.mean_p_value < 1e-6
     assert not o.consistent
     assert o.mean_difference_mm == pytest.approx(-0.3, abs=0.03)
+    assert o.mean_difference_std_mm == pytest.approx(o.mean_difference_noise_std_mm)
 
 
 def test_stitch_refuses_empty_tile():

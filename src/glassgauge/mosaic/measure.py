@@ -22,6 +22,7 @@ from glassgauge.measurement import Measurement
 from glassgauge.mosaic.refine import OffsetRefinement, RefineParams, refine_offsets
 from glassgauge.mosaic.spec import MosaicSpec, find_mosaic, load_mosaic
 from glassgauge.mosaic.stitch import PanelMap, TileMap, robust_front, stitch_tiles
+from glassgauge.mosaic.terms import tile_parts
 from glassgauge.pipeline import MeasureParams, measure
 
 __all__ = ["MosaicResult", "measure_mosaic", "stitch_mosaic", "tile_map"]
@@ -34,7 +35,9 @@ class MosaicResult:
     ``refinement`` is None when the stage readings were used as given.
     ``footprint_mm`` is the median pixel footprint on the panel and
     ``independent_mm`` the spacing at which map errors are close to
-    independent (the solver window's footprint).
+    independent (the solver window's footprint); ``placement_std_mm`` each
+    tile's lateral placement uncertainty along ``a`` and ``b`` (the stage's
+    stated accuracy where the data did not refine it).
     """
 
     spec: MosaicSpec
@@ -45,11 +48,15 @@ class MosaicResult:
     footprint_mm: float = float("nan")
     independent_mm: float = float("nan")
     intrinsics: tuple[Intrinsics, ...] = ()
+    placement_std_mm: tuple[tuple[float, float], ...] = ()
 
 
-def tile_map(m: Measurement, spec: MosaicSpec, index: int, intrinsics: Intrinsics) -> TileMap:
-    """The stitcher's view of tile ``index``'s measurement."""
+def tile_map(
+    m: Measurement, spec: MosaicSpec, index: int, intrinsics: Intrinsics, *, stage_std_mm: float = 0.0
+) -> TileMap:
+    """The stitcher's view of tile ``index``'s measurement, placed by its stage reading (``stage_std_mm`` each axis)."""
     tile = spec.tiles[index]
+    parts = tile_parts(m)
     return TileMap(
         thickness_mm=m.thickness_mm,
         uncertainty_mm=m.uncertainty_mm,
@@ -59,6 +66,10 @@ def tile_map(m: Measurement, spec: MosaicSpec, index: int, intrinsics: Intrinsic
         displacement_mm=spec.displacement_mm(tile),
         truth_mm=m.ground_truth_thickness_mm,
         name=tile.capture.name,
+        tile_mm=parts.tile_mm,
+        station_mm=parts.station_mm,
+        mean_only_mm=parts.mean_only_mm,
+        lateral_std_mm=(stage_std_mm, stage_std_mm),
     )
 
 
@@ -145,7 +156,11 @@ def stitch_mosaic(
             f"stitch mosaic: expected one measurement and camera per tile ({len(spec.tiles)}), "
             f"got {len(measurements)} and {len(intrinsics)}"
         )
-    maps = [tile_map(m, spec, k, cam) for k, (m, cam) in enumerate(zip(measurements, intrinsics, strict=True))]
+    stage_std = (RefineParams() if refine_params is None else refine_params).stage_std_mm
+    maps = [
+        tile_map(m, spec, k, cam, stage_std_mm=stage_std)
+        for k, (m, cam) in enumerate(zip(measurements, intrinsics, strict=True))
+    ]
     empty = [t.name for t in maps if t.valid.sum() < 3]
     if empty:
         raise GlassgaugeError(f"mosaic: tiles {empty} measured fewer than 3 pixels; nothing to place on the panel")
@@ -160,5 +175,6 @@ def stitch_mosaic(
         )
     panel = stitch_tiles(maps, axis, spacing_mm=spec.grid_mm, independent_mm=independent_mm)
     return MosaicResult(
-        spec, panel, tuple(measurements), params, refinement, footprint, independent_mm, tuple(intrinsics)
+        spec, panel, tuple(measurements), params, refinement, footprint, independent_mm, tuple(intrinsics),
+        tuple(t.lateral_std_mm for t in maps),
     )

@@ -394,6 +394,7 @@ def refine_offsets(
             _placed(t, frame, c, lat, hgt) for t, c, lat, hgt in zip(tiles, centres, lateral, height, strict=True)
         ]
     corrections = _corrections(tiles, centres, lateral, height, cov_l, det_l, cov_h, det_h, footprints)
+    placed = [replace(t, lateral_std_mm=c) for t, c in zip(placed, _placement_std(cov_l, det_l, params), strict=True)]
     names = [t.name for t in tiles]
     return placed, OffsetRefinement(
         corrections=corrections,
@@ -404,6 +405,19 @@ def refine_offsets(
         edge_overlaps=tuple((names[j], names[k], n) for j, k, n in edges),
         lateral_status=status,
     )
+
+
+def _placement_std(cov: F64, determined: NDArray[np.bool_], params: RefineParams) -> list[tuple[float, float]]:
+    """Each tile's lateral placement uncertainty along ``a`` and ``b``, mm.
+
+    A refined component is known relative to the linked tiles, whose common
+    shift stays at the stage readings (their mean, ``stage_std / sqrt(K)``);
+    a component the data do not determine keeps the stage's stated accuracy.
+    """
+    k = determined.shape[0]
+    rel = np.sqrt(np.clip(np.diag(cov), 0.0, None)).reshape(k, 2)
+    std = np.where(determined, np.hypot(rel, params.stage_std_mm / math.sqrt(k)), params.stage_std_mm)
+    return [(float(a), float(b)) for a, b in std]
 
 
 def _lateral_status(

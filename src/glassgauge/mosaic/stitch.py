@@ -12,35 +12,40 @@ The panel map samples a regular ``(a, b)`` grid. For each grid point and
 tile the front-surface point ``c + a e_1 + b e_2 + h n + d_k`` (``h`` the
 tile's own height of the front above the plane there) is projected into the
 tile's image and the tile's thickness and uncertainty are interpolated
-bilinearly where all four neighbouring pixels were measured. Tiles are
-combined by inverse-variance weighting,
+bilinearly where all four neighbouring pixels were measured. Where tiles
+overlap they are tested against each other, their relative thickness
+offsets are estimated from the overlaps and they are combined
+(:mod:`glassgauge.mosaic.overlaps`), each part of their uncertainty with its
+own correlation (:mod:`glassgauge.mosaic.terms`).
 
-    T = sum_k w_k T_k / sum_k w_k,   u = (sum_k w_k)^(-1/2),   w_k = u_k^-2,
-
-which is the best linear unbiased estimate for independent tile errors (each
-tile is its own capture, with its own noise). Where tiles overlap, their
-disagreement is tested with
-
-    chi^2 = sum_i (T_j,i - T_k,i)^2 / (u_j,i^2 + u_k,i^2)
-
-over points spaced by at least the correlation length of the maps (the
-solver's averaging window), so that the terms are close to independent; its
-reduced value is about 1 when the stated uncertainties are right, and a
-tile-wise systematic error (drift, a wrong offset) shows as a larger one.
+A stage reading that the data do not correct leaves the tile misplaced by up
+to the stage's accuracy ``sigma_s``; on a panel whose thickness varies this
+is a thickness error ``grad(T) . delta`` common to the tile's samples, so
+``|d T / d a| sigma_a`` and ``|d T / d b| sigma_b`` (the gradient of the
+combined map smoothed over the solver window) join the tile part.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import ndimage, stats
+from scipy import ndimage
 
 from glassgauge.camera import Intrinsics, project_points
 from glassgauge.errors import GlassgaugeError
 from glassgauge.geometry import fit_plane
+from glassgauge.mosaic.overlaps import (
+    OverlapStats,
+    TileOffsets,
+    TileSample,
+    combine_tiles,
+    overlap_stats,
+    tile_offsets,
+)
 
 __all__ = [
     "OverlapStats",
@@ -51,6 +56,7 @@ __all__ = [
     "TileSample",
     "combine_tiles",
     "fit_panel_frame",
+    "lateral_term",
     "outline_mask",
     "overlap_stats",
     "panel_grid",
@@ -86,6 +92,14 @@ class TileMap:
         Ground-truth thickness (simulated tiles), NaN outside the glass.
     name : str
         Tile name.
+    tile_mm, station_mm, mean_only_mm : float
+        The parts of ``uncertainty_mm`` common to the tile's pixels
+        (:class:`glassgauge.mosaic.terms.TileParts`); 0 when not known.
+    lateral_std_mm : 2 floats
+        Standard uncertainty of the tile's placement along ``e_1`` and
+        ``e_2`` (the stage's accuracy where the data do not refine it), mm.
+    rotation, pivot_mm, correction_mm
+        The refinement's placement (:meth:`to_stage`).
     """
 
     thickness_mm: F64
@@ -99,6 +113,10 @@ class TileMap:
     rotation: F64 = field(default_factory=lambda: np.eye(3))
     pivot_mm: F64 = field(default_factory=lambda: np.zeros(3))
     correction_mm: F64 = field(default_factory=lambda: np.zeros(3))
+    tile_mm: float = 0.0
+    station_mm: float = 0.0
+    mean_only_mm: float = 0.0
+    lateral_std_mm: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self) -> None:
         hw = (self.intrinsics.height, self.intrinsics.width)
@@ -119,6 +137,12 @@ class TileMap:
         rot = np.asarray(self.rotation, dtype=np.float64)
         if rot.shape != (3, 3) or not np.allclose(rot @ rot.T, np.eye(3), atol=1e-9):
             raise GlassgaugeError(f"TileMap {self.name!r}.rotation: expected a 3 x 3 rotation matrix")
+        parts = (self.tile_mm, self.station_mm, self.mean_only_mm, *self.lateral_std_mm)
+        if len(self.lateral_std_mm) != 2 or not all(math.isfinite(v) and v >= 0 for v in parts):
+            raise GlassgaugeError(
+                f"TileMap {self.name!r}: expected finite standard uncertainties >= 0 (tile, station, mean-only, "
+                "two lateral)"
+            )
         usable = self.valid & np.isfinite(self.thickness_mm) & (self.uncertainty_mm > 0)
         usable &= np.all(np.isfinite(self.front_mm), axis=-1)
         object.__setattr__(self, "valid", usable)
@@ -268,25 +292,6 @@ def panel_grid(frame: PanelFrame, tiles: Sequence[TileMap], spacing_mm: float, m
     return PanelGrid(float(lo[0]), float(lo[1]), spacing_mm, rows, cols)
 
 
-@dataclass(frozen=True, eq=False)
-class TileSample:
-    """One tile sampled on the panel grid; NaN and ``valid`` False where it has no measurement.
-
-    ``height_mm`` is the tile's front surface above the panel plane and
-    ``support`` the bilinear weight of its measured pixels (1 inside, falling
-    to 0 across the edge of what it measured: the outline the refinement of
-    the offsets aligns).
-    """
-
-    thickness_mm: F64
-    uncertainty_mm: F64
-    valid: Mask
-    truth_mm: F64 | None
-    name: str
-    height_mm: F64
-    support: F64
-
-
 def _bilinear(image: F64, support: F64, uv: F64) -> tuple[F64, F64]:
     """Support-normalised bilinear samples of ``image`` at pixel coordinates ``uv`` (..., 2)."""
     coords = np.stack([uv[..., 1].ravel(), uv[..., 0].ravel()])
@@ -352,75 +357,9 @@ def sample_tile(tile: TileMap, frame: PanelFrame, grid: PanelGrid, *, outline_px
         name=tile.name,
         height_mm=np.where(valid, h, nan),
         support=weight,
+        tile_mm=np.where(valid, tile.tile_mm, nan),
+        station_mm=tile.station_mm,
     )
-
-
-@dataclass(frozen=True)
-class OverlapStats:
-    """Agreement of two tiles where both measured the panel.
-
-    ``chi2_reduced`` is ``chi^2 / n_points`` over points at least the
-    correlation length apart; ``p_value`` the chance of a larger ``chi^2`` if
-    the stated uncertainties were right; ``mean_difference_mm`` the mean of
-    ``T_j - T_k`` with its standard error ``mean_difference_std_mm``.
-    """
-
-    tile_a: str
-    tile_b: str
-    n_overlap_px: int
-    n_points: int
-    chi2_reduced: float
-    p_value: float
-    mean_difference_mm: float
-    mean_difference_std_mm: float
-
-    @property
-    def consistent(self) -> bool:
-        """True unless the disagreement is improbable (p < 0.001) under the stated uncertainties."""
-        return self.n_points == 0 or self.p_value >= 1e-3
-
-
-def overlap_stats(samples: Sequence[TileSample], grid: PanelGrid, independent_mm: float) -> list[OverlapStats]:
-    """Chi-square agreement of every pair of overlapping tiles (module docstring).
-
-    Parameters
-    ----------
-    samples : sequence of TileSample
-        The tiles on one panel grid.
-    grid : PanelGrid
-        That grid.
-    independent_mm : float
-        Spacing at which map errors are close to independent (the solver's
-        window footprint on the panel), mm.
-    """
-    stride = max(1, int(np.ceil(independent_mm / grid.spacing_mm)))
-    sub = np.zeros((grid.rows, grid.cols), dtype=bool)
-    sub[::stride, ::stride] = True
-    out = []
-    for j in range(len(samples)):
-        for k in range(j + 1, len(samples)):
-            sj, sk = samples[j], samples[k]
-            both = sj.valid & sk.valid
-            if not both.any():
-                continue
-            pick = both & sub
-            diff = (sj.thickness_mm - sk.thickness_mm)[pick]
-            var = (sj.uncertainty_mm**2 + sk.uncertainty_mm**2)[pick]
-            n = int(pick.sum())
-            chi2 = float(np.sum(diff**2 / var)) if n else float("nan")
-            out.append(
-                OverlapStats(
-                    tile_a=sj.name,
-                    tile_b=sk.name,
-                    n_overlap_px=int(both.sum()),
-                    n_points=n,
-                    chi2_reduced=chi2 / n if n else float("nan"),
-                    p_value=float(stats.chi2.sf(chi2, n)) if n else float("nan"),
-                    mean_difference_mm=float(diff.mean()) if n else float("nan"),
-                    mean_difference_std_mm=float(np.sqrt(var.mean() / n)) if n else float("nan"),
-                )
-            )
-    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -430,6 +369,12 @@ class PanelMap:
     ``tile_count`` is the number of tiles that measured each sample; ``truth_mm``
     the ground truth resampled the same way (None when any tile lacks it);
     ``tile_valid`` (shape ``(K, rows, cols)``) where each tile measured.
+    ``overlaps`` is the overlap test and ``tile_offsets`` the tiles' relative
+    offsets in the overlaps. The parts of ``uncertainty_mm`` by correlation
+    (:mod:`glassgauge.mosaic.overlaps`): ``pixel_mm`` the combined pixel part,
+    ``tile_share`` the tiles' weights ``w~_k`` and ``tile_part_mm`` their
+    tile parts (both ``(K, rows, cols)``, independent between tiles),
+    ``station_mm`` and ``mean_only_mm`` the station's parts.
     """
 
     thickness_mm: F64
@@ -442,28 +387,17 @@ class PanelMap:
     tile_names: tuple[str, ...]
     tile_coverage: F64
     tile_valid: NDArray[np.bool_] | None = None
+    pixel_mm: F64 | None = None
+    tile_share: F64 | None = None
+    tile_part_mm: F64 | None = None
+    station_mm: float = 0.0
+    mean_only_mm: float = 0.0
+    tile_offsets: TileOffsets | None = None
 
     @property
     def valid(self) -> Mask:
         """Samples measured by at least one tile."""
         return self.tile_count > 0
-
-
-def combine_tiles(samples: Sequence[TileSample]) -> tuple[F64, F64, NDArray[np.int_]]:
-    """Inverse-variance combination of tiles on one grid: ``(thickness, uncertainty, count)``."""
-    shape = samples[0].valid.shape
-    wsum = np.zeros(shape)
-    tsum = np.zeros(shape)
-    count = np.zeros(shape, dtype=np.int_)
-    for s in samples:
-        w = np.where(s.valid, 1.0 / np.where(s.valid, s.uncertainty_mm, 1.0) ** 2, 0.0)
-        wsum += w
-        tsum += w * np.nan_to_num(s.thickness_mm)
-        count += s.valid
-    with np.errstate(invalid="ignore", divide="ignore"):
-        thickness = np.where(count > 0, tsum / wsum, np.nan)
-        sigma = np.where(count > 0, 1.0 / np.sqrt(wsum), np.nan)
-    return thickness, sigma, count
 
 
 def _combine_truth(samples: Sequence[TileSample]) -> F64 | None:
@@ -475,6 +409,37 @@ def _combine_truth(samples: Sequence[TileSample]) -> F64 | None:
         total = np.where(finite, stack, 0.0).sum(axis=0)
         n = finite.sum(axis=0)
         return np.where(n > 0, total / np.maximum(n, 1), np.nan)
+
+
+def lateral_term(thickness_mm: F64, spacing_mm: float, smoothing_mm: float, std_mm: tuple[float, float]) -> F64:
+    """Thickness error of a tile misplaced by ``std_mm`` along ``a`` and ``b``: ``hypot(T_a s_a, T_b s_b)``, mm.
+
+    The gradient is that of the map smoothed by a Gaussian of
+    ``smoothing_mm`` (normalised over the measured samples, so an edge adds
+    no step; within two widths of it the slope is that of the one-sided
+    mean); the noise of one window does not make a gradient.
+    """
+    measured = np.isfinite(thickness_mm)
+    if not measured.any() or (std_mm[0] == 0 and std_mm[1] == 0):
+        return np.where(measured, 0.0, np.nan)
+    sigma = max(smoothing_mm / spacing_mm, 0.5)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        smooth = ndimage.gaussian_filter(
+            np.where(measured, thickness_mm, 0.0), sigma, mode="constant"
+        ) / ndimage.gaussian_filter(measured.astype(np.float64), sigma, mode="constant")
+    grad_b, grad_a = np.gradient(np.where(measured, smooth, np.nan), spacing_mm)
+    term = np.hypot(np.nan_to_num(grad_a) * std_mm[0], np.nan_to_num(grad_b) * std_mm[1])
+    return np.where(measured, term, np.nan)
+
+
+def _with_lateral(sample: TileSample, term: F64) -> TileSample:
+    """The sample with the lateral term added to its uncertainty and to its tile part."""
+    extra = np.where(sample.valid, np.nan_to_num(term), 0.0)
+    return replace(
+        sample,
+        uncertainty_mm=np.hypot(sample.uncertainty_mm, extra),
+        tile_mm=np.hypot(sample.tile_part_mm, extra),
+    )
 
 
 def stitch_tiles(
@@ -491,7 +456,8 @@ def stitch_tiles(
     spacing_mm : float
         Panel grid spacing, mm.
     independent_mm : float
-        Spacing of the overlap test's points (:func:`overlap_stats`), mm.
+        Spacing of the overlap test's points (:func:`overlap_stats`) and
+        smoothing of the gradient of the lateral term, mm.
     """
     if len(tiles) < 2:
         raise GlassgaugeError(f"stitch: expected at least 2 tiles, got {len(tiles)}")
@@ -501,18 +467,32 @@ def stitch_tiles(
     frame = fit_panel_frame(np.concatenate([t.panel_points() for t in tiles]), np.asarray(stage_axis, float))
     grid = panel_grid(frame, tiles, spacing_mm)
     samples = [sample_tile(t, frame, grid) for t in tiles]
-    thickness, sigma, count = combine_tiles(samples)
+    first = combine_tiles(samples)[0]
+    samples = [
+        _with_lateral(s, lateral_term(first, spacing_mm, independent_mm, t.lateral_std_mm))
+        for s, t in zip(samples, tiles, strict=True)
+    ]
+    stride = max(1, int(np.ceil(independent_mm / spacing_mm)))
+    overlaps = overlap_stats(samples, (grid.rows, grid.cols), stride)
+    thickness, sigma, count, share = combine_tiles(samples)
     covered = count > 0
     coverage = np.array([s.valid.sum() / max(int(covered.sum()), 1) for s in samples])
+    pixel2 = np.sum([share[i] ** 2 * np.nan_to_num(s.pixel_mm) ** 2 for i, s in enumerate(samples)], axis=0)
     return PanelMap(
         thickness_mm=thickness,
         uncertainty_mm=sigma,
         tile_count=count,
         frame=frame,
         grid=grid,
-        overlaps=overlap_stats(samples, grid, independent_mm),
+        overlaps=overlaps,
         truth_mm=_combine_truth(samples),
         tile_names=tuple(t.name for t in tiles),
         tile_coverage=coverage,
         tile_valid=np.stack([s.valid for s in samples]),
+        pixel_mm=np.where(covered, np.sqrt(pixel2), np.nan),
+        tile_share=share,
+        tile_part_mm=np.stack([np.nan_to_num(s.tile_part_mm) for s in samples]),
+        station_mm=max(t.station_mm for t in tiles),
+        mean_only_mm=max(t.mean_only_mm for t in tiles),
+        tile_offsets=tile_offsets([t.name for t in tiles], overlaps),
     )

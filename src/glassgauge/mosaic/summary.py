@@ -6,12 +6,21 @@ single capture (``thickness_mean_mm``, ``thickness_determined``,
 capture get their verdict and exit code from the same rule.
 
 The mean's expanded uncertainty follows :mod:`glassgauge.report.uncertainty`
-on the panel grid: the noise part ``u_noise^2 = mean(u_i^2) / N_eff`` with
+on the panel grid, each part of the combined uncertainty with its own
+correlation (:mod:`glassgauge.mosaic.overlaps`): the pixel part averages over
 ``N_eff = N (h / l)^2`` independent samples among ``N`` grid samples of
-spacing ``h`` (``l`` the footprint of the solver's window, over which errors
-are correlated), the common part the largest of the tiles' (an index
-uncertainty is the same for every tile), ``U = k sqrt(u_noise^2 + u_common^2)``
-with ``k = 2``.
+spacing ``h`` (``l`` the footprint of the solver's window),
+``u_noise^2 = mean(p_i^2) / N_eff``; the tile parts are common to a tile's
+samples and enter by the tile's share of the mean,
+``u_tile^2 = sum_k a_k^2`` with ``a_k = mean_i(w~_k,i c_k,i)`` (independent
+captures); the station part (and the board floor, absent from the pixels) is
+common to all, ``U = k sqrt(u_noise^2 + u_tile^2 + u_station^2)``, ``k = 2``.
+
+Where the data do not determine the tiles' lateral offsets, ``summary.json``
+says so (``lateral_determined_from_data``, ``lateral_note``) and the stage's
+stated accuracy is carried as the placement uncertainty; its effect on the
+thickness, ``|grad T| sigma``, is in the tile parts and is reported
+(``lateral_thickness_effect_mm``).
 """
 
 from __future__ import annotations
@@ -22,11 +31,12 @@ import numpy as np
 
 from glassgauge.metrics import coverage, thickness_error_stats
 from glassgauge.mosaic.measure import MosaicResult
+from glassgauge.mosaic.overlaps import OverlapStats
 from glassgauge.mosaic.refine import TileCorrection
 from glassgauge.mosaic.spec import MosaicSpec, MosaicTile
-from glassgauge.mosaic.stitch import PanelMap
+from glassgauge.mosaic.stitch import PanelMap, lateral_term
 from glassgauge.report.coverage import not_measured_reasons
-from glassgauge.report.uncertainty import COVERAGE_FACTOR, mean_uncertainty
+from glassgauge.report.uncertainty import COVERAGE_FACTOR
 
 __all__ = ["SUMMARY_SCHEMA", "summarize_panel"]
 
@@ -58,41 +68,70 @@ def _statistics(panel: PanelMap) -> dict[str, object]:
 def _mean_uncertainty(result: MosaicResult) -> dict[str, object]:
     """The panel mean's expanded uncertainty (module docstring)."""
     panel = result.panel
-    u = panel.uncertainty_mm[panel.valid]
-    u = u[np.isfinite(u)]
-    if u.size == 0 or not math.isfinite(result.independent_mm):
+    valid = panel.valid
+    pixel = panel.uncertainty_mm if panel.pixel_mm is None else panel.pixel_mm
+    p = pixel[valid]
+    p = p[np.isfinite(p)]
+    if p.size == 0 or not math.isfinite(result.independent_mm):
         return {}
-    n_eff = max(1.0, u.size * (panel.grid.spacing_mm / result.independent_mm) ** 2)
-    u_noise = math.sqrt(float(np.mean(u**2)) / n_eff)
-    commons = [mean_uncertainty(m).u_common_mm for m in result.tiles if m.measured.any()]
-    u_common = max((c for c in commons if math.isfinite(c)), default=0.0)
+    n_eff = max(1.0, p.size * (panel.grid.spacing_mm / result.independent_mm) ** 2)
+    u_noise = math.sqrt(float(np.mean(p**2)) / n_eff)
+    u_tile = 0.0
+    if panel.tile_share is not None and panel.tile_part_mm is not None:
+        # Each tile's part is one error for its samples, independent of the other tiles'.
+        a = np.array([float(np.mean((w * c)[valid])) for w, c in zip(panel.tile_share, panel.tile_part_mm,
+                                                                       strict=True)])
+        u_tile = float(np.sqrt(np.sum(a**2)))
+    u_station = math.hypot(panel.station_mm, panel.mean_only_mm)
     return {
         "thickness_mean_u_noise_mm": u_noise,
-        "thickness_mean_u_common_mm": u_common,
-        "thickness_mean_expanded_uncertainty_mm": COVERAGE_FACTOR * math.hypot(u_noise, u_common),
+        "thickness_mean_u_tile_mm": u_tile,
+        "thickness_mean_u_station_mm": u_station,
+        "thickness_mean_u_common_mm": math.hypot(u_tile, u_station),
+        "thickness_mean_expanded_uncertainty_mm": COVERAGE_FACTOR * math.hypot(u_noise, u_tile, u_station),
         "coverage_factor": COVERAGE_FACTOR,
         "n_effective": n_eff,
     }
 
 
-def _overlaps(panel: PanelMap) -> list[dict[str, object]]:
-    return [
-        {
-            "tiles": [o.tile_a, o.tile_b],
-            "n_overlap_px": o.n_overlap_px,
-            "n_points": o.n_points,
-            "chi2_reduced": _num(o.chi2_reduced),
-            "p_value": _num(o.p_value),
-            "mean_difference_mm": _num(o.mean_difference_mm),
-            "mean_difference_std_mm": _num(o.mean_difference_std_mm),
-            # The chi-square tests the points; a tile-wise offset shows first in the mean, in standard errors.
-            "mean_difference_se": _num(o.mean_difference_mm / o.mean_difference_std_mm)
-            if o.mean_difference_std_mm > 0
-            else None,
-            "consistent": o.consistent,
-        }
-        for o in panel.overlaps
+def _overlap(o: OverlapStats) -> dict[str, object]:
+    noise, total = o.mean_difference_noise_std_mm, o.mean_difference_std_mm
+    return {
+        "tiles": [o.tile_a, o.tile_b],
+        "n_overlap_px": o.n_overlap_px,
+        "n_points": o.n_points,
+        "chi2_reduced": _num(o.chi2_reduced),
+        "p_value": _num(o.p_value),
+        "mean_difference_mm": _num(o.mean_difference_mm),
+        "mean_difference_std_mm": _num(total),
+        "mean_difference_noise_std_mm": _num(noise),
+        # The mean in standard errors of the noise alone (the overlap's resolution of a tile-wise offset) and
+        # in its full standard uncertainty, the tiles' common parts included (the test).
+        "mean_difference_se": _num(o.mean_difference_mm / noise) if noise > 0 else None,
+        "mean_difference_z": _num(o.mean_difference_mm / total) if total > 0 else None,
+        "mean_p_value": _num(o.mean_p_value),
+        "consistent": o.consistent,
+    }
+
+
+def _tile_offsets(panel: PanelMap) -> dict[str, object]:
+    net = panel.tile_offsets
+    if net is None:
+        return {}
+    entries = [
+        {"capture": name, "offset_mm": float(b), "std_mm": float(sd)}
+        for name, b, sd in zip(net.names, net.offset_mm, net.std_mm, strict=True)
     ]
+    return {
+        "tile_offsets": {
+            "applied": False,
+            "note": "relative thickness offsets of the tiles in their overlaps (linked offsets sum to 0); "
+            "reported, not removed: the overlaps lie at the edges of the views, where a tile's error is not "
+            "its error elsewhere",
+            "loop_chi2": _num(net.chi2), "loop_dof": net.dof, "loop_p_value": _num(net.p_value),
+            "tiles": entries,
+        }
+    }
 
 
 def _refined_reading(spec: MosaicSpec, tile: MosaicTile, shift_mm: np.ndarray) -> list[float]:
@@ -147,6 +186,37 @@ def _offsets(result: MosaicResult) -> dict[str, object]:
         "lateral_refinement": ref.lateral_status,
         "edge_overlaps": [{"tiles": [a, b], "edge_samples": n} for a, b, n in ref.edge_overlaps],
         "offsets": entries,
+    }
+
+
+def _lateral(result: MosaicResult) -> dict[str, object]:
+    """Whether the data determined the lateral offsets; what the placement uncertainty does to the thickness."""
+    ref = result.refinement
+    determined = ref is not None and ref.lateral_status == "applied" and any(
+        any(c.lateral_determined) for c in ref.corrections
+    )
+    std = np.array(result.placement_std_mm, dtype=np.float64).reshape(-1, 2)
+    panel = result.panel
+    worst = (float(std.max()), float(std.max())) if std.size else (0.0, 0.0)
+    effect = lateral_term(panel.thickness_mm, panel.grid.spacing_mm, result.independent_mm, worst)
+    effect = effect[np.isfinite(effect)]
+    if determined:
+        note = "lateral offsets refined from the panel's outline where two tiles see the same edge"
+    else:
+        why = "no refinement asked" if ref is None else ref.lateral_status
+        note = (
+            f"the data do not determine the tiles' lateral offsets ({why}): the stage readings are kept with the "
+            f"stage's stated accuracy, {worst[0]:g} mm per axis, which enters each tile's thickness as "
+            "|grad T| x that accuracy"
+        )
+    return {
+        "lateral_determined_from_data": determined,
+        "lateral_note": note,
+        "placement_std_mm": std.tolist(),
+        "lateral_thickness_effect_mm": {
+            "median": _num(float(np.median(effect))) if effect.size else None,
+            "max": _num(float(effect.max())) if effect.size else None,
+        },
     }
 
 
@@ -233,10 +303,11 @@ def summarize_panel(result: MosaicResult) -> dict[str, object]:
     out.update(_statistics(panel))
     out.update(_mean_uncertainty(result))
     out.update(_determined(result))
-    overlaps = _overlaps(panel)
-    out["overlaps"] = overlaps
+    out["overlaps"] = [_overlap(o) for o in panel.overlaps]
     out["overlaps_consistent"] = all(o.consistent for o in panel.overlaps)
+    out.update(_tile_offsets(panel))
     out.update(_offsets(result))
+    out.update(_lateral(result))
     out["tiles"] = _tiles(result)
     out["frame"] = {
         "origin_mm": panel.frame.origin_mm.tolist(),
