@@ -54,6 +54,24 @@ def test_verdict_first_and_every_part_present(view):
     assert page.count("data:image/png;base64,") == 5 + 2
 
 
+def test_overlap_parts_tile_offsets_and_undetermined_lateral_are_stated(view):
+    page = render_panel_report(summary(
+        overlaps=[{"tiles": ["a", "b"], "n_points": 40, "chi2_reduced": 1.02, "p_value": 0.4,
+                   "mean_difference_mm": -0.02, "mean_difference_std_mm": 0.11, "mean_difference_noise_std_mm": 0.004,
+                   "mean_difference_se": -5.0, "mean_p_value": 0.86, "consistent": True}],
+        tile_offsets={"note": "relative offsets in the overlaps", "loop_chi2": None, "loop_dof": 0,
+                      "loop_p_value": None, "tiles": [{"capture": "a", "offset_mm": -0.01, "std_mm": 0.002},
+                                                      {"capture": "b", "offset_mm": 0.01, "std_mm": 0.002}]},
+        lateral_refinement="not converged after 6 steps", lateral_determined_from_data=False,
+        lateral_note="the data do not determine the tiles' lateral offsets", placement_std_mm=[[1.0, 1.0]] * 2,
+        lateral_thickness_effect_mm={"median": 0.0007, "max": 0.0032},
+    ), view)
+    assert "-0.0200 ± 0.1100" in page and "noise se (mm)" in page and "5.0 standard errors of the noise" in page
+    assert "+0.0100 ± 0.0020" in page or "0.0100 ± 0.0020" in page
+    assert "not determined from the data (not converged after 6 steps): stage readings kept ± 1 mm" in page
+    assert "at most 0.0032 mm" in page
+
+
 def test_no_tolerance_measured_verdict_and_thickness_headline(view):
     page = render_panel_report(summary(), view)
     assert "MEASURED" in page and "Deviation from nominal" not in page

@@ -287,7 +287,20 @@ def _headline(summary: Mapping[str, object], unmeasured: tuple[int, float]) -> s
 def _refined_line(summary: Mapping[str, object]) -> str:
     if not summary.get("offsets_refined"):
         return "no (stage readings as given)"
-    return f"normal offset and tilt: yes; lateral: {html.escape(str(summary.get('lateral_refinement', '')))}"
+    lateral = html.escape(str(summary.get("lateral_refinement", "")))
+    if summary.get("lateral_determined_from_data") is False:
+        std = [v for row in _list(summary.get("placement_std_mm")) for v in _list(row) if isinstance(v, int | float)]
+        kept = f" ± {max(std):g} mm (the stage's stated accuracy)" if std else ""
+        lateral = f"not determined from the data ({lateral}): stage readings kept{kept}"
+    return f"normal offset and tilt: yes; lateral: {lateral}"
+
+
+def _lateral_line(summary: Mapping[str, object]) -> str:
+    effect = _dict(summary.get("lateral_thickness_effect_mm"))
+    note = html.escape(str(summary.get("lateral_note", "")))
+    if isinstance(effect.get("max"), int | float):
+        note += f" (here at most {_fmt(effect.get('max'))} mm, median {_fmt(effect.get('median'))} mm)"
+    return note
 
 
 def _num_or(value: object, default: float = float("nan")) -> float:
@@ -298,7 +311,7 @@ def _overlap_flag(o: Mapping[str, object]) -> str:
     flag = "consistent" if o.get("consistent") else "INCONSISTENT (p < 0.001)"
     se = o.get("mean_difference_se")
     if isinstance(se, int | float) and abs(se) > 4.0:
-        flag += f"; the mean differs by {abs(se):.1f} standard errors (a tile-wise offset)"
+        flag += f"; the mean differs by {abs(se):.1f} standard errors of the noise (a tile-wise offset)"
     return flag
 
 
@@ -309,12 +322,26 @@ def _overlap_table(summary: Mapping[str, object]) -> str:
             html.escape(" / ".join(str(t) for t in _list(o.get("tiles")))), _fmt(o.get("n_points")),
             _fmt(o.get("chi2_reduced"), 3), _fmt(o.get("p_value"), 3),
             _pm(o.get("mean_difference_mm"), o.get("mean_difference_std_mm"), 4),
+            _fmt(o.get("mean_difference_noise_std_mm")), _fmt(o.get("mean_p_value"), 3),
             _overlap_flag(o),
         ])
         bad.append(not o.get("consistent"))
     if not rows:
         return "<p class=note>No two tiles overlap.</p>"
-    return _table(["tiles", "points", "chi²/N", "p", "mean difference ± se (mm)", "flag"], rows, bad)
+    return _table(["tiles", "points", "chi²/N", "p", "mean difference ± u (mm)", "noise se (mm)", "p (mean)",
+                   "flag"], rows, bad)
+
+
+def _tile_offset_table(summary: Mapping[str, object]) -> str:
+    net = _dict(summary.get("tile_offsets"))
+    if not net:
+        return ""
+    rows = [[html.escape(str(t.get("capture"))), _pm(t.get("offset_mm"), t.get("std_mm"), 4)]
+            for t in map(_dict, _list(net.get("tiles")))]
+    loop = (f"loops: chi² {_fmt(net.get('loop_chi2'), 3)} for {_fmt(net.get('loop_dof'))} degrees of freedom, "
+            f"p {_fmt(net.get('loop_p_value'), 3)}")
+    return (f"<p class=note>{html.escape(str(net.get('note', '')))}; {html.escape(loop)}.</p>"
+            + _table(["tile", "offset in the overlaps (mm)"], rows))
 
 
 def _offset_table(summary: Mapping[str, object]) -> str:
@@ -383,14 +410,18 @@ def render_panel_report(summary: Mapping[str, object], view: PanelView, *, dpi: 
         "<h2>Maps of the panel (panel coordinates, mm)</h2><div class=grid>",
         *[_figure(*f) for f in maps], "</div>",
         "<h2>How sure: the tile overlaps</h2><p class=note>Where two tiles measured the same panel point their "
-        "thicknesses must agree within their stated uncertainties: chi² over samples one solver window apart "
-        "(close to independent), about 1 per point when the uncertainties hold; p is the chance of a larger value. "
-        "A drift of one tile, a wrong stage reading across a thickness gradient or an uncorrected systematic "
-        "error shows here first.</p>", _overlap_table(summary),
+        "thicknesses must agree within their stated uncertainties. The scatter of the differences about their "
+        "mean tests each tile's per-pixel part: chi² over samples one solver window apart (close to "
+        "independent), about 1 per point when it holds, p the chance of a larger value. The mean difference "
+        "tests the parts common to a tile's pixels (drift, board stage, multipath fits of that capture), which "
+        "do not average over the overlap: ± u is its standard uncertainty with them, the noise se without. A "
+        "drift of one tile, a wrong stage reading across a thickness gradient or an uncorrected systematic "
+        "error shows here first.</p>", _overlap_table(summary), _tile_offset_table(summary),
         "<h2>Where the tiles were placed: stage offsets</h2><p class=note>Each tile's placement from the stage "
         "reading, refined from the overlaps where they determine it: the front surfaces fix the offset along the "
         "normal and the tilt, a panel edge seen by two tiles the lateral offset across it. Standard deviations "
         "are relative to the linked tiles; a component that is not determined stays at the stage reading.</p>",
+        f"<p class=note>Lateral: {_lateral_line(summary)}.</p>" if summary.get("lateral_note") else "",
         _offset_table(summary),
         "<h2>The tiles, and what was not measured</h2><p class=note>Pixels of each tile's object by outcome "
         "(as in a single capture's report).</p>", _tile_table(summary),
