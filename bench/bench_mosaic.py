@@ -33,17 +33,32 @@ from glassgauge.simulate.mosaic import panel_scene, simulate_mosaic
 
 def _print_panel(result: MosaicResult, label: str) -> None:
     summary = summarize_panel(result)
-    keys = ("thickness_mean_mm", "thickness_mean_expanded_uncertainty_mm", "thickness_rmse_mm", "thickness_bias_mm",
+    keys = ("thickness_mean_mm", "thickness_mean_expanded_uncertainty_mm", "thickness_mean_u_noise_mm",
+            "thickness_mean_u_tile_mm", "thickness_mean_u_station_mm", "thickness_rmse_mm", "thickness_bias_mm",
             "uncertainty_coverage_95", "measured_fraction_of_glass", "rmse_single_mm", "rmse_overlap_mm",
-            "overlaps_consistent", "panel_extent_mm")
+            "overlaps_consistent", "panel_extent_mm", "lateral_determined_from_data", "lateral_thickness_effect_mm")
     print(f"== {label}")
     print(json.dumps({k: summary.get(k) for k in keys}))
+    print(f"  lateral: {summary.get('lateral_note')}")
     for o in result.panel.overlaps:
+        in_se = o.mean_difference_mm / o.mean_difference_noise_std_mm
         print(f"  overlap {o.tile_a}/{o.tile_b}: {o.n_points} points, chi2/N {o.chi2_reduced:.3f}, p {o.p_value:.3f}, "
-              f"mean difference {o.mean_difference_mm:+.4f} +- {o.mean_difference_std_mm:.4f} mm")
+              f"mean difference {o.mean_difference_mm:+.4f} +- {o.mean_difference_std_mm:.4f} mm "
+              f"(noise se {o.mean_difference_noise_std_mm:.4f}: {in_se:+.1f} se), p(mean) {o.mean_p_value:.3f}")
+    net = result.panel.tile_offsets
+    if net is not None:
+        offsets = ", ".join(f"{n} {b:+.4f} +- {s:.4f}" for n, b, s in zip(net.names, net.offset_mm, net.std_mm,
+                                                                           strict=True))
+        print(f"  tile offsets in the overlaps (not applied): {offsets} mm; loops chi2 {net.chi2:.2f} / {net.dof}, "
+              f"p {net.p_value:.3f}")
     panel = result.panel
     if panel.truth_mm is not None:
         err = panel.thickness_mm - panel.truth_mm
+        for tile, m in zip(result.spec.tiles, result.tiles, strict=True):
+            truth = m.ground_truth_thickness_mm
+            if truth is not None:
+                e = (m.thickness_mm - truth)[m.valid & np.isfinite(truth)]
+                print(f"  {tile.capture.name}: bias against the truth {e.mean():+.4f} mm over its own pixels")
         for count in range(1, int(panel.tile_count.max()) + 1):
             where = (panel.tile_count == count) & np.isfinite(err)
             if where.any():
