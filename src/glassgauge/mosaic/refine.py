@@ -7,16 +7,14 @@ of structure in an overlap of tiles ``j`` and ``k`` reveal it:
   height difference ``h_j - h_k`` above the panel plane, fitted by
   ``alpha + beta a + gamma b``, is the difference of the tiles' offsets along
   the normal and of their tilts. It is always there where tiles overlap.
-- **The outline.** Where the panel's edge lies inside both tiles' views, the
-  edge of what each measured is the same line on the panel. With ``w`` the
-  support of a tile's measured pixels on the panel grid (smoothed by a
-  Gaussian), a lateral shift ``c`` of tile ``k`` changes it by
-  ``-grad(w) . c``, so ``w_j - w_k = grad(w) . (c_j - c_k)`` on the band where
-  both edges coincide (both gradients strong, parallel and alike, and away
-  from any edge of one tile only: where the end of one tile's view meets the
-  other's outline the difference is not a shift). It fixes the offset across
-  the edge only: a straight edge says nothing about a shift along it, a
-  uniform interior nothing at all.
+- **The outline.** Where an edge of the panel lies inside both tiles'
+  views, both measured up to the same line on the panel. The straight line
+  each tile's outline follows there, fitted to its boundary pixels
+  (:mod:`glassgauge.mosaic.edges`), locates the edge to a fraction of a
+  pixel, and the difference of the two lines is the difference of the
+  tiles' offsets across the edge. It fixes the offset across the edge only:
+  a straight edge says nothing about a shift along it, a uniform interior
+  nothing at all.
 
 A thickness gradient is not used: for a wedge of slope ``g`` the overlap's
 mean difference ``b_j - b_k + g . (c_j - c_k)`` mixes the lateral offset with
@@ -34,13 +32,10 @@ is fixed by the stage readings, the minimum-norm solution ``x = H^+ g`` with
 covariance ``H^+``. A parameter whose information ``H_ii`` or whose standard
 deviation in ``H^+`` leaves it uncertain by more than half a pixel footprint
 is not determined: the stage reading is kept and the summary says so. The
-outline's position in a binary mask is known to half a pixel, so each edge
-carries a floor of ``footprint / sqrt(12)`` per tile (not averaged along
-the edge: an edge parallel to the pixel rows has the same rounding in every
-column). The fit is linearised, so it is repeated with the tiles moved by the
-estimate until the update is below 2 % of a footprint; a fit that is still
-moving after ``max_iterations`` steps determines nothing laterally, and the
-stage readings are kept.
+problem is nearly linear but the placement moves the boundary points, so it
+is repeated with the tiles moved by the estimate until the update is below
+2 % of a footprint; a fit that is still moving after ``max_iterations``
+steps determines nothing laterally, and the stage readings are kept.
 """
 
 from __future__ import annotations
@@ -51,10 +46,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import ndimage
 from scipy.spatial.transform import Rotation
 
 from glassgauge.errors import GlassgaugeError
+from glassgauge.mosaic.edges import boundary_points, edge_offsets
 from glassgauge.mosaic.stitch import (
     PanelFrame,
     PanelGrid,
@@ -73,6 +68,9 @@ F64 = NDArray[np.float64]
 #: transitions, a glare spot) are fixed to the camera and would pull a tile towards an alias.
 _OUTLINE_PX = 4
 
+#: Length cut from each end of a shared edge, in outline closing radii (where a view's end or a corner meets it).
+_EDGE_TRIM = 4
+
 #: Length over which a tilt is expressed as a height change (keeps the normal equations well scaled), mm.
 _TILT_LENGTH_MM = 100.0
 
@@ -86,11 +84,13 @@ class RefineParams:
     determined_fraction : float
         A correction is applied when its standard deviation is below this
         fraction of the pixel footprint on the panel.
-    smoothing_px : float
-        Gaussian sigma of the outline's support field, in pixel footprints
-        (it sets the capture range of one linearised step).
+    edge_band_px : float
+        Distance from the panel's outermost line, in pixel footprints, within
+        which a tile's boundary point belongs to that edge (it bounds the
+        rotation of the panel on the stage that the fit still follows).
     min_edge_samples : int
-        Edge samples an overlap needs along a direction to count it.
+        Boundary points each tile needs on a shared edge, and the shortest
+        shared stretch of an edge in pixel footprints.
     max_iterations : int
         Linearised steps at most.
     stage_std_mm : float
@@ -100,7 +100,7 @@ class RefineParams:
     """
 
     determined_fraction: float = 0.5
-    smoothing_px: float = 2.0
+    edge_band_px: float = 6.0
     min_edge_samples: int = 20
     max_iterations: int = 6
     stage_std_mm: float = 1.0
@@ -110,8 +110,8 @@ class RefineParams:
             raise GlassgaugeError(
                 f"RefineParams.determined_fraction: expected (0, 2], got {self.determined_fraction!r}"
             )
-        if not (math.isfinite(self.smoothing_px) and 0.5 <= self.smoothing_px <= 20):
-            raise GlassgaugeError(f"RefineParams.smoothing_px: expected [0.5, 20] pixels, got {self.smoothing_px!r}")
+        if not (math.isfinite(self.edge_band_px) and 1 <= self.edge_band_px <= 100):
+            raise GlassgaugeError(f"RefineParams.edge_band_px: expected [1, 100] footprints, got {self.edge_band_px!r}")
         if not 3 <= int(self.min_edge_samples) <= 100_000:
             raise GlassgaugeError(f"RefineParams.min_edge_samples: expected [3, 100000], got {self.min_edge_samples!r}")
         if not (math.isfinite(self.stage_std_mm) and 0 < self.stage_std_mm <= 100):
@@ -199,57 +199,24 @@ def _height_pair(sj: TileSample, sk: TileSample, a: F64, b: F64, pick: NDArray[n
     return _Pair(0, 0, -np.asarray(coef, dtype=np.float64), info)
 
 
-def _edge_threshold(sigma_px: float, h: float) -> float:
-    """A quarter of the steepest slope of a unit step smoothed by ``sigma_px`` samples, per mm."""
-    return 0.25 / (math.sqrt(2.0 * math.pi) * sigma_px * h)
-
-
-def _common_edge(gj: F64, gk: F64, nj: F64, nk: F64, sigma_px: float, h: float) -> NDArray[np.bool_]:
-    """Samples on an edge that both tiles measured up to: gradients strong, parallel and alike.
-
-    An edge of one tile only (the end of its view, a hole) says nothing about
-    the other, and where it meets a common edge (a view's corner on the
-    panel's outline) the residual is not a shift; the band keeps away from it
-    by two reaches of the smoothing.
-    """
-    threshold = _edge_threshold(sigma_px, h)
-    ej, ek = nj > threshold, nk > threshold
-    alike = (np.sum(gj * gk, axis=-1) > 0.8 * nj * nk) & (nj < 2.0 * nk) & (nk < 2.0 * nj)
-    reach = max(1, math.ceil(3.0 * sigma_px))
-    only = (ej & ~ndimage.binary_dilation(ek, iterations=reach)) | (ek & ~ndimage.binary_dilation(ej, iterations=reach))
-    near_only = ndimage.binary_dilation(only, iterations=2 * reach) if only.any() else only
-    return ej & ek & alike & ~near_only
-
-
-def _outline_pair(sj: TileSample, sk: TileSample, grid: PanelGrid, sigma_px: float, sigma_q2: float,
-                  min_samples: int) -> tuple[_Pair, int] | None:
-    """Relative lateral offset of two tiles from the outline both measured up to (module docstring)."""
-    h = grid.spacing_mm
-    wj = ndimage.gaussian_filter(sj.support, sigma_px, mode="constant")
-    wk = ndimage.gaussian_filter(sk.support, sigma_px, mode="constant")
-    gj = np.stack(np.gradient(wj, h)[::-1], axis=-1)
-    gk = np.stack(np.gradient(wk, h)[::-1], axis=-1)
-    nj, nk = np.linalg.norm(gj, axis=-1), np.linalg.norm(gk, axis=-1)
-    band = _common_edge(gj, gk, nj, nk, sigma_px, h)
-    threshold = _edge_threshold(sigma_px, h)
-    if band.sum() < min_samples:
-        return None
-    g = 0.5 * (gj + gk)[band]
-    r = (wj - wk)[band]
-    normal = g.T @ g
-    rhs = g.T @ r
-    lam, vec = np.linalg.eigh(normal)
-    strong = lam >= min_samples * threshold**2
-    if not strong.any():
-        return None
-    resid_var = float(np.mean(r**2))
-    delta = np.zeros(2)
-    info = np.zeros((2, 2))
-    for i in np.flatnonzero(strong):
-        v = vec[:, i]
-        delta += v * (v @ rhs) / lam[i]
-        info += np.outer(v, v) / (sigma_q2 + resid_var / lam[i])
-    return _Pair(0, 0, delta, info), int(band.sum())
+def _edge_pairs(tiles: Sequence[TileMap], frame: PanelFrame, footprints: F64,
+                params: RefineParams) -> tuple[list[_Pair], list[tuple[int, int, int]]]:
+    """Relative lateral offsets across every panel edge two tiles see (:mod:`glassgauge.mosaic.edges`)."""
+    points = [boundary_points(t, frame, _OUTLINE_PX) for t in tiles]
+    fp = float(np.max(footprints))
+    found = edge_offsets(
+        points, footprints, band_mm=params.edge_band_px * fp, trim_mm=_EDGE_TRIM * _OUTLINE_PX * fp,
+        min_length_mm=params.min_edge_samples * fp, correlation_px=2 * _OUTLINE_PX + 1,
+    )
+    pairs, edges = [], []
+    for e in found:
+        if e.n_points < 2 * params.min_edge_samples:
+            continue
+        unit = np.eye(2)[e.axis]
+        # Tile j sees the edge farther along the axis: its points must move back by the offset.
+        pairs.append(_Pair(e.j, e.k, -e.offset_mm * unit, np.outer(unit, unit) / e.std_mm**2))
+        edges.append((e.j, e.k, e.n_points))
+    return pairs, edges
 
 
 def _solve(n_tiles: int, dim: int, pairs: Sequence[_Pair], max_std: F64) -> tuple[F64, F64, NDArray[np.bool_]]:
@@ -300,14 +267,12 @@ def _placed(tile: TileMap, frame: PanelFrame, centre_ab: F64, lateral: F64, heig
     return replace(tile, rotation=Rotation.from_rotvec(rotvec).as_matrix(), pivot_mm=pivot, correction_mm=shift)
 
 
-def _pairs(samples: Sequence[TileSample], grid: PanelGrid, footprints: F64, stride: int,
-           params: RefineParams) -> tuple[list[_Pair], list[_Pair], list[tuple[int, int, int]]]:
-    """Height and outline relations of every overlapping pair of tiles."""
+def _height_pairs(samples: Sequence[TileSample], grid: PanelGrid, stride: int) -> list[_Pair]:
+    """Height relations (normal offset and tilt) of every overlapping pair of tiles."""
     a, b = grid.coordinates()
     sub = np.zeros((grid.rows, grid.cols), dtype=bool)
     sub[::stride, ::stride] = True
-    heights, outlines, edges = [], [], []
-    sigma_px = params.smoothing_px * float(np.median(footprints)) / grid.spacing_mm
+    heights = []
     for j in range(len(samples)):
         for k in range(j + 1, len(samples)):
             both = samples[j].valid & samples[k].valid
@@ -316,12 +281,7 @@ def _pairs(samples: Sequence[TileSample], grid: PanelGrid, footprints: F64, stri
             hp = _height_pair(samples[j], samples[k], a, b, both & sub)
             if hp is not None:
                 heights.append(replace(hp, j=j, k=k))
-            sigma_q2 = (footprints[j] ** 2 + footprints[k] ** 2) / 12.0
-            op = _outline_pair(samples[j], samples[k], grid, sigma_px, sigma_q2, params.min_edge_samples)
-            if op is not None:
-                outlines.append(replace(op[0], j=j, k=k))
-                edges.append((j, k, op[1]))
-    return heights, outlines, edges
+    return heights
 
 
 def refine_offsets(
@@ -361,8 +321,7 @@ def refine_offsets(
     footprints = np.array([t.footprint_mm for t in tiles])
     if not np.all(np.isfinite(footprints)):
         raise GlassgaugeError("refine offsets: a tile measured no pixel; nothing to place on the panel")
-    # Room around the outline for the smoothed edge of the support field.
-    grid = panel_grid(frame, tiles, spacing_mm, margin_mm=4.0 * params.smoothing_px * float(footprints.max()))
+    grid = panel_grid(frame, tiles, spacing_mm)
     centres = np.array([frame.to_panel(t.panel_points()).mean(axis=0) for t in tiles])
     stride = max(1, int(np.ceil(independent_mm / spacing_mm)))
     limit = params.determined_fraction * footprints
@@ -373,8 +332,9 @@ def refine_offsets(
     iterations = 0
     while iterations < params.max_iterations:
         iterations += 1
-        samples = [sample_tile(t, frame, grid, outline_px=_OUTLINE_PX) for t in placed]
-        heights, outlines, edges = _pairs(samples, grid, footprints, stride, params)
+        samples = [sample_tile(t, frame, grid) for t in placed]
+        heights = _height_pairs(samples, grid, stride)
+        outlines, edges = _edge_pairs(placed, frame, footprints, params)
         dh, cov_h, det_h = _solve(len(tiles), 3, heights, np.repeat(limit, 3).reshape(-1, 3))
         dl, cov_l, det_l = _solve(len(tiles), 2, outlines, limit)
         height += np.where(det_h, dh, 0.0)
