@@ -9,6 +9,7 @@ from scipy import ndimage
 from glassgauge.camera import Intrinsics, pixel_rays
 from glassgauge.errors import GlassgaugeError
 from glassgauge.mosaic import MosaicResult, MosaicSpec, MosaicTile, TileMap, stitch_tiles
+from glassgauge.mosaic.edges import edge_offsets
 from glassgauge.mosaic.overlaps import tile_offsets
 from glassgauge.mosaic.stitch import lateral_term
 from glassgauge.mosaic.summary import _mean_uncertainty
@@ -177,3 +178,32 @@ def test_placement_uncertainty_enters_the_tile_part_on_a_wedge():
     assert np.median(part) == pytest.approx(0.02, rel=0.1)
     assert np.median(moved.uncertainty_mm[one]) == pytest.approx(math.hypot(0.05, 0.02), rel=0.05)
     assert np.all(plain.tile_part_mm == 0.0)
+
+
+def edge_points(rng, offset_b, a_range, *, view_end_a=None, fp=1.8):
+    """Boundary points of one tile: the panel's top edge b = 400 + 0.005 a seen over ``a_range``, pixel-rounded."""
+    a = np.arange(a_range[0], a_range[1], fp)
+    b = 400.0 + 0.005 * a + offset_b
+    pts = [np.column_stack([a, np.round(b / fp) * fp + rng.uniform(-0.1, 0.1, a.size)])]
+    if view_end_a is not None:
+        # The end of the view: a boundary across the panel, inside it, that only this tile has.
+        b_end = np.arange(100.0, 400.0, fp)
+        pts.append(np.column_stack([np.full(b_end.size, view_end_a), b_end]))
+    return np.concatenate(pts)
+
+
+def test_edge_offset_across_a_shared_straight_edge_to_a_fraction_of_a_pixel():
+    rng = np.random.default_rng(9)
+    points = [edge_points(rng, 0.0, (-500.0, 150.0), view_end_a=150.0),
+              edge_points(rng, 2.0, (-150.0, 500.0), view_end_a=-150.0)]
+    (e,) = edge_offsets(points, np.array([1.8, 1.8]), band_mm=10.0, trim_mm=30.0, min_length_mm=36.0,
+                        correlation_px=9.0)
+    assert (e.j, e.k, e.axis) == (0, 1, 1)
+    # Tile 0 sees the edge 2 mm lower along b than tile 1: its misplacement against tile 1 is -2 mm.
+    assert abs(e.offset_mm + 2.0) < 2.0 * e.std_mm
+    # The pixel-rounding floor, (1.8^2 + 1.8^2) / 12, bounds the standard deviation from below.
+    assert math.sqrt(2 * 1.8**2 / 12) <= e.std_mm < 1.0
+    # Tiles that do not see a common stretch of the edge give nothing.
+    apart = [edge_points(rng, 0.0, (-500.0, -100.0)), edge_points(rng, 0.0, (100.0, 500.0))]
+    assert edge_offsets(apart, np.array([1.8, 1.8]), band_mm=10.0, trim_mm=30.0, min_length_mm=36.0,
+                        correlation_px=9.0) == []
