@@ -118,9 +118,13 @@ def _tile_offsets(panel: PanelMap) -> dict[str, object]:
     net = panel.tile_offsets
     if net is None:
         return {}
+    stated = [float(np.sqrt(np.mean(c[m] ** 2))) if m.any() else 0.0
+              for c, m in zip(panel.tile_part_mm, panel.tile_valid, strict=True)] \
+        if panel.tile_part_mm is not None and panel.tile_valid is not None else [0.0] * len(net.names)
+    # Next to the stated tile part: an offset far below it says the budget's tile part is generous.
     entries = [
-        {"capture": name, "offset_mm": float(b), "std_mm": float(sd)}
-        for name, b, sd in zip(net.names, net.offset_mm, net.std_mm, strict=True)
+        {"capture": name, "offset_mm": float(b), "std_mm": float(sd), "stated_tile_part_mm": c}
+        for name, b, sd, c in zip(net.names, net.offset_mm, net.std_mm, stated, strict=True)
     ]
     return {
         "tile_offsets": {

@@ -336,12 +336,12 @@ def _tile_offset_table(summary: Mapping[str, object]) -> str:
     net = _dict(summary.get("tile_offsets"))
     if not net:
         return ""
-    rows = [[html.escape(str(t.get("capture"))), _pm(t.get("offset_mm"), t.get("std_mm"), 4)]
-            for t in map(_dict, _list(net.get("tiles")))]
+    rows = [[html.escape(str(t.get("capture"))), _pm(t.get("offset_mm"), t.get("std_mm"), 4),
+             _fmt(t.get("stated_tile_part_mm"))] for t in map(_dict, _list(net.get("tiles")))]
     loop = (f"loops: chi² {_fmt(net.get('loop_chi2'), 3)} for {_fmt(net.get('loop_dof'))} degrees of freedom, "
             f"p {_fmt(net.get('loop_p_value'), 3)}")
     return (f"<p class=note>{html.escape(str(net.get('note', '')))}; {html.escape(loop)}.</p>"
-            + _table(["tile", "offset in the overlaps (mm)"], rows))
+            + _table(["tile", "offset in the overlaps (mm)", "stated tile part (mm)"], rows))
 
 
 def _offset_table(summary: Mapping[str, object]) -> str:
