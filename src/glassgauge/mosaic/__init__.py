@@ -5,9 +5,12 @@ its folder, or a :class:`MosaicSpec`), measures every tile, refines the
 stage offsets where the overlaps determine them and stitches the panel;
 :func:`write_mosaic_outputs` writes its files and report. The parts:
 :mod:`glassgauge.mosaic.spec` reads the description,
-:mod:`glassgauge.mosaic.refine` refines the offsets,
-:mod:`glassgauge.mosaic.stitch` places tile maps on the panel grid and
-combines them, :mod:`glassgauge.mosaic.summary` states the result and
+:mod:`glassgauge.mosaic.refine` refines the offsets (the panel's edges,
+:mod:`glassgauge.mosaic.edges`, are its lateral cue),
+:mod:`glassgauge.mosaic.stitch` places tile maps on the panel grid,
+:mod:`glassgauge.mosaic.overlaps` tests and combines them with each part of
+their uncertainty (:mod:`glassgauge.mosaic.terms`) correlated as it is,
+:mod:`glassgauge.mosaic.summary` states the result and
 :mod:`glassgauge.mosaic.outputs` writes it (docs/mosaic.md).
 """
 
