@@ -10,6 +10,7 @@ on the position mode only. docs/solver.md has the measured reasons.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TypeVar
 
@@ -284,6 +285,10 @@ class _FrontSystem:
         self.pat_rows = np.concatenate([diag_idx, self.pi, self.pj])
         self.pat_cols = np.concatenate([diag_idx, self.pj, self.pi])
         self.n_rows = 2 * self.n_pairs + len(self.pin_idx) + (1 if len(self.mode_idx) else 0)
+        self.csc_order = np.lexsort((self.pat_rows, self.pat_cols))
+        self.csc_indices = self.pat_rows[self.csc_order].astype(np.int32)
+        self.csc_indptr = np.concatenate([[0], np.cumsum(np.bincount(self.pat_cols, minlength=self.n_unknown))])
+        self.csc_indptr = self.csc_indptr.astype(np.int32)
 
     def calibrate_mode(self, r: F64) -> None:
         """Weight of the mode row from the pair residuals' RMS at the start."""
@@ -319,16 +324,22 @@ class _FrontSystem:
         np.add.at(a, self.mode_idx, 1.0 / max(len(self.mode_idx), 1))
         return a
 
-    def normal_equations(self, r: F64, derivs: tuple[F64, ...]) -> tuple[sp.csc_matrix, F64]:
-        """Sparse ``J^T J`` of the pairs and pins (the mode row is added in :meth:`solve`) and ``J^T r``."""
+    def normal_equations(self, r: F64, derivs: tuple[F64, ...]) -> tuple[F64, F64, F64]:
+        """``J^T J`` of the pairs and pins (its diagonal, then its pair entries) and ``J^T r``.
+
+        The mode row is added in :meth:`solve`.
+        """
         d1i, d1j, d2i, d2j = derivs
         n_u, pi, pj, np_ = self.n_unknown, self.pi, self.pj, self.n_pairs
         r1, r2 = r[:np_], r[np_ : 2 * np_]
         rc = r[2 * np_ : 2 * np_ + len(self.pin_idx)]
         w2 = np.full(len(self.pin_idx), self.pin_weight**2)
-        diag = np.bincount(pi, d1i * d1i + d2i * d2i, n_u) + np.bincount(pj, d1j * d1j + d2j * d2j, n_u)
-        diag = np.asarray(diag + np.bincount(self.pin_idx, w2, n_u), dtype=np.float64)
-        off = d1i * d1j + d2i * d2j
+        diag: F64 = np.asarray(
+            np.bincount(pi, d1i * d1i + d2i * d2i, n_u) + np.bincount(pj, d1j * d1j + d2j * d2j, n_u)
+            + np.bincount(self.pin_idx, w2, n_u),
+            dtype=np.float64,
+        )
+        off: F64 = np.asarray(d1i * d1j + d2i * d2j, dtype=np.float64)
         grad = np.asarray(
             np.bincount(pi, d1i * r1 + d2i * r2, n_u) + np.bincount(pj, d1j * r1 + d2j * r2, n_u)
             + np.bincount(self.pin_idx, self.pin_weight * rc, n_u),
@@ -336,22 +347,29 @@ class _FrontSystem:
         )
         if len(self.mode_idx):
             grad = grad + self.mode_weight * float(r[-1]) * self._mode_vector()
-        jtj = sp.csc_matrix((np.concatenate([diag, off, off]), (self.pat_rows, self.pat_cols)), shape=(n_u, n_u))
-        return jtj, np.asarray(grad, dtype=np.float64)
+        return diag, off, grad
 
-    def solve(self, jtj: sp.csc_matrix, grad: F64, mu: float) -> F64:
+    def _factor(self, diag: F64, off: F64) -> Callable[[F64], F64]:
+        """Solver of ``(J^T J + D) x = b`` with the damped diagonal ``diag`` and the pair entries ``off``."""
+        # The pattern is fixed: the matrix is built in CSC order directly (the sparse
+        # constructors' conversions cost more than the LU itself on the profile's coarse grids).
+        data = np.concatenate([diag, off, off])[self.csc_order]
+        matrix = sp.csc_matrix((data, self.csc_indices, self.csc_indptr), shape=(self.n_unknown,) * 2)
+        # Symmetric positive definite: a symmetric fill-reducing order (minimum
+        # degree on A + A^T) with diagonal pivots is about twice as fast as the default.
+        lu = spla.splu(matrix, permc_spec="MMD_AT_PLUS_A", options={"SymmetricMode": True})
+        return lambda b: np.asarray(lu.solve(b))
+
+    def solve(self, diag: F64, off: F64, grad: F64, mu: float) -> F64:
         """LM step ``(J^T J + w^2 a a^T + mu diag) x = -g`` (the rank-one mode row by Woodbury)."""
         a = self._mode_vector() if len(self.mode_idx) else None
         w2 = self.mode_weight**2
-        diag = jtj.diagonal() + (0.0 if a is None else w2 * a * a)
-        damp = sp.diags(mu * np.maximum(diag, 1e-12), format="csc")
-        # Symmetric positive definite: a symmetric fill-reducing order (minimum
-        # degree on A + A^T) with diagonal pivots is about twice as fast as the default.
-        lu = spla.splu(jtj + damp, permc_spec="MMD_AT_PLUS_A", options={"SymmetricMode": True})
-        y1 = lu.solve(-grad)
+        full = diag + (0.0 if a is None else w2 * a * a)
+        solve = self._factor(diag + mu * np.maximum(full, 1e-12), off)
+        y1 = solve(-grad)
         if a is None:
             return np.asarray(y1, dtype=np.float64)
-        y2 = lu.solve(a)
+        y2 = solve(a)
         return np.asarray(y1 - y2 * (w2 * float(a @ y1)) / (1.0 + w2 * float(a @ y2)), dtype=np.float64)
 
     def mode_terms(self, sv: F64, r: F64, derivs: tuple[F64, ...]) -> tuple[float, float, float]:
@@ -413,10 +431,10 @@ def gauss_newton(
     c_now, mu, converged, it = cost(r_all, ok), 1e-4, False, 0
     while it < iterations and derivs is not None:
         it += 1
-        jtj, grad = system.normal_equations(r_all, derivs)
+        diag, off, grad = system.normal_equations(r_all, derivs)
         accepted = False
         for _ in range(12):
-            step = system.solve(jtj, grad, mu)
+            step = system.solve(diag, off, grad, mu)
             trial = s_vec + step
             r_try, ok_try, _ = system.residuals(trial, False)
             if cost(r_try, ok_try) < c_now:
