@@ -50,13 +50,14 @@ from glassgauge.reconstruct import (
     Reconstruction,
     SolverParams,
     depth_stack_to_path,
+    exit_model,
     fill_light_paths,
     light_paths_from_capture,
     reconstruct,
 )
 from glassgauge.reconstruct.budget import systematic_map, uncertainty_budget
 from glassgauge.reconstruct.corrections import CorrectionParams, CorrectionReport, correct_capture
-from glassgauge.reconstruct.fill import FillDecision, choose_fill
+from glassgauge.reconstruct.fill import UNTRUSTED_FILL_NOTE, FillDecision, choose_fill
 from glassgauge.reconstruct.holes import SPECULAR_DILATE_PX_AT_512, find_holes, glare_mask, white_ir
 from glassgauge.reconstruct.index import IndexChoice, choose_indices, index_term
 from glassgauge.reconstruct.multipath import correct_multipath
@@ -409,6 +410,10 @@ def _solve(
             known_region=known_region,
         )
 
+    notes: tuple[str, ...] = ()
+    if result.filled.any() and exit_model(result.paths, choice.material, solver_params) == "measured":
+        # choose_fill would drop the fill (rule 1): the solve with it, the costliest stage, is skipped.
+        result, notes = _fill(unfilled, holes, None, guide), (UNTRUSTED_FILL_NOTE,)
     rec = solve(result.paths)
     corr = CorrectionParams() if params.corrections is None else params.corrections
     rec, unfilled, fixed = correct_multipath(solve, capture, rec, unfilled, result.paths, corrections, corr)
@@ -420,7 +425,7 @@ def _solve(
     elif decision.action == "refill":
         result = _fill(unfilled, holes & ~decision.exclude, fill_params, guide)
         rec = solve(result.paths)
-    return rec, result, (decision.note,) if decision.note else ()
+    return rec, result, notes + ((decision.note,) if decision.note else ())
 
 
 def _residual_sigma_px(params: MeasureParams, width_px: int) -> float:

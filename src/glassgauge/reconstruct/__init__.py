@@ -46,7 +46,8 @@ from glassgauge.reconstruct.paths import (
     solve_front_distance,
     solve_segment,
 )
-from glassgauge.reconstruct.result import Reconstruction, SolverParams
+from glassgauge.reconstruct.result import ExitName, Reconstruction, SolverParams
+from glassgauge.reconstruct.smoothing import exit_is_measured, smooth_data
 from glassgauge.reconstruct.solver_default import solve_default
 from glassgauge.reconstruct.solver_paper import solve_paper
 
@@ -68,6 +69,7 @@ __all__ = [
     "detect_markers",
     "detect_mount",
     "estimate_index",
+    "exit_model",
     "fill_light_paths",
     "fill_sigma",
     "fill_targets",
@@ -158,6 +160,23 @@ def _uncrop(rec: Reconstruction, win: tuple[slice, slice], shape: tuple[int, int
         uncertainty_mm=full(rec.uncertainty_mm, np.nan),
         valid=full(rec.valid, False),
     )
+
+
+def exit_model(
+    light_paths: LightPaths, material: Material | None, params: SolverParams | None = None
+) -> ExitName | None:
+    """The default solver's exit model for these light paths (its stage 2) without solving.
+
+    What :func:`reconstruct` would put in ``extra["exit_mode"]``, at the cost
+    of the window means only. None where it cannot be told beforehand: no
+    index given (estimated in the solve) or the paper solver.
+    """
+    params = SolverParams() if params is None else params
+    n, n_g = _resolve_indices(material)
+    if n is None or n_g is None or params.solver == "paper":
+        return None
+    cropped, _ = _crop(light_paths, margin=params.window + params.hole_margin_px + 2)
+    return "measured" if exit_is_measured(smooth_data(cropped, n, n_g, params), params) else "parallel"
 
 
 def reconstruct(

@@ -55,6 +55,7 @@ from glassgauge.reconstruct.paths import LightPaths, compute_light_paths
 from glassgauge.reconstruct.result import Reconstruction
 
 __all__ = [
+    "UNTRUSTED_FILL_NOTE",
     "FillDecision",
     "FillParams",
     "FilledPaths",
@@ -69,6 +70,10 @@ F64 = NDArray[np.float64]
 Mask = NDArray[np.bool_]
 #: Pixels around the object kept in the fill's crop.
 CROP_MARGIN_PX = 8
+#: The re-solve policy's message where the exit direction is measured (:func:`choose_fill`, rule 1).
+UNTRUSTED_FILL_NOTE = (
+    "holes left unmeasured: the exit direction is measured (not plane-parallel), where filling is not trusted"
+)
 
 
 @dataclass(frozen=True)
@@ -367,11 +372,7 @@ def choose_fill(rec: Reconstruction, filled: Mask, edge_jump_mm: float) -> FillD
     if not filled.any():
         return FillDecision("keep", none)
     if rec.extra.get("exit_mode") == "measured":
-        return FillDecision(
-            "unfill",
-            filled.copy(),
-            "holes left unmeasured: the exit direction is measured (not plane-parallel), where filling is not trusted",
-        )
+        return FillDecision("unfill", filled.copy(), UNTRUSTED_FILL_NOTE)
     straddling = holes_across_regions(
         filled, np.asarray(rec.thickness_mm), np.asarray(rec.valid, dtype=bool), edge_jump_mm
     )

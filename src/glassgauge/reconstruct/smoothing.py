@@ -129,13 +129,16 @@ def smooth_data(lp: LightPaths, n: float, n_group: float, params: SolverParams) 
     )
 
 
+def exit_is_measured(data: SmoothedData, params: SolverParams) -> bool:
+    """Stage 2's decision: does the exit direction differ measurably from the ray (wedge, lens)?"""
+    if params.exit_direction == "auto":
+        return bool(data.exit_median_rad > 1e-7 and data.exit_stat > 4.0)
+    return params.exit_direction == "measured"
+
+
 def choose_exit_model(data: SmoothedData, lp: LightPaths, params: SolverParams) -> tuple[ExitName, SmoothedData]:
     """Stage 2: ``parallel`` or ``measured`` exit; the measured model gets debiased window means."""
-    if params.exit_direction == "auto":
-        measured = bool(data.exit_median_rad > 1e-7 and data.exit_stat > 4.0)
-    else:
-        measured = params.exit_direction == "measured"
-    if not measured:
+    if not exit_is_measured(data, params):
         return "parallel", data
     if not (params.debias_window and params.window > 1):
         return "measured", data

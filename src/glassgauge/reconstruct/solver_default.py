@@ -210,12 +210,10 @@ def feasible_range(geo: FrontGeometry, s: F64, n_group: float) -> tuple[float, f
     mean0 = float(np.mean(s[m]))
     p_med = float(np.median(dot(geo.board1, geo.rays)[m]))
     grid = np.linspace(0.02, 0.999, 120) * p_med
-    frac = []
-    for target in grid:
-        sv = s[m] * (target / mean0)
-        t, feas = solve_exit_distance(sv, geo.rays[m], geo.board1[m], geo.exit_dir[m], geo.path[m], n_group)
-        frac.append(float(np.mean(feas & (t > 0) & (sv > 0))))
-    fr = np.asarray(frac)
+    # All the targets at once: one (targets, pixels) evaluation instead of a loop of small ones.
+    sv = s[m][None, :] * (grid / mean0)[:, None]
+    t, feas = solve_exit_distance(sv, geo.rays[m], geo.board1[m], geo.exit_dir[m], geo.path[m], n_group)
+    fr = np.mean(feas & (t > 0) & (sv > 0), axis=1)
     if fr.max() <= 0:
         return float(grid[0]), float(grid[-1])
     good = grid[fr >= min(0.9, fr.max() - 0.1)]
