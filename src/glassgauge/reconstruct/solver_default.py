@@ -151,14 +151,15 @@ def _measured_front(
     else:
         # No external cue: the energy's profile along the mode fixes (or bounds) the mean range.
         g = geo.stride(coarse)
-        s, target, std, bounded = profile_position(g, s, n, n_group, params, coarse)
+        s, target, std, bounded, profile = profile_position(g, s, n, n_group, params, coarse)
         lo, hi = feasible_range(g, s, n_group)
         if cue.source != "data" or bounded or std >= params.position_tol_mm:
             # Nothing claims the position: it may lie anywhere in the physically possible interval.
             std, bounded, ends = (hi - lo) / np.sqrt(12.0), True, (lo, hi)
         else:
             ends = (max(target - std, lo), min(target + std, hi))
-        shift = _profile_thickness_shift(g, s, target, ends, bounded, n, n_group, mask.shape, coarse)
+        inside = [front for m, front in profile if ends[0] <= m <= ends[1]] if bounded else []
+        shift = _profile_thickness_shift(g, s, target, ends, bounded, n, n_group, mask.shape, coarse, inside)
         # The profile's mean is over the coarse pixels: carry it to the full grid's pixels.
         s_full = upsample(s, float(coarse), mask.shape)
         target_full = float(np.mean(s_full[mask & np.isfinite(s_full)]))
@@ -249,7 +250,7 @@ def _vertex(grid: F64, energy: F64) -> float:
 
 def profile_position(
     geo: FrontGeometry, s: F64, n: float, n_group: float, params: SolverParams, stride: int,
-) -> tuple[F64, float, float, bool]:
+) -> tuple[F64, float, float, bool, list[tuple[float, F64]]]:
     """Mean front range and its standard deviation from the energy's profile along the position mode.
 
     On the coarse grid the pair energy ``E(m)`` is minimised with the mean
@@ -276,14 +277,17 @@ def profile_position(
         Coarse front at ``m*``.
     mean_range_mm, std_mm : float
     bounded : bool
+    profile : list of (float, ndarray)
+        The mean ranges of the profile's grid and the fronts solved there.
     """
     lo, hi = feasible_range(geo, s, n_group)
     bound_std = (hi - lo) / np.sqrt(12.0)
     if hi - lo < 1e-6:
         # A single feasible position: the grid's spacing is all that is known of it.
-        return s, float(np.nanmean(s[geo.mask])), float(max(hi, 1.0) * 0.01), True
+        return s, float(np.nanmean(s[geo.mask])), float(max(hi, 1.0) * 0.01), True, []
     grid = np.linspace(lo, hi, params.profile_steps)
     energies, fronts, _ = _profile_energy(geo, s, grid, n, n_group)
+    profile = list(zip(grid.tolist(), fronts, strict=True))
     e_grid = np.asarray(energies)
     k = int(np.argmin(e_grid / grid))
     systematic = 0.5 * abs(_vertex(grid, e_grid) - _vertex(grid, e_grid / grid**2))
@@ -298,7 +302,7 @@ def profile_position(
     inflation = max(1.0, params.window / max(stride, 1)) ** 2 / params.noise_correlation_px**2
     var = var_f[kf] * inflation
     if at_edge or coef[0] <= 0 or var <= 0:
-        return fr_f[kf], float(fine[kf]), float(bound_std), True
+        return fr_f[kf], float(fine[kf]), float(bound_std), True, profile
     best = fr_f[kf]
 
     def energy(m: float) -> float:
@@ -309,8 +313,8 @@ def profile_position(
     s_star = _profile_energy(geo, best, np.array([m_star]), n, n_group)[1][0]
     std = float(np.hypot(np.sqrt(var / coef[0]), systematic))
     if std >= bound_std:
-        return s_star, m_star, float(bound_std), True
-    return s_star, m_star, std, False
+        return s_star, m_star, float(bound_std), True, profile
+    return s_star, m_star, std, False, profile
 
 
 def _geo_thickness(geo: FrontGeometry, s: F64, n: float, n_group: float) -> F64:
@@ -321,16 +325,20 @@ def _geo_thickness(geo: FrontGeometry, s: F64, n: float, n_group: float) -> F64:
         return np.where(ok, np.abs(dot(a2 - a1, n2) / dot(n1, n2)), np.nan)
 
 
-def _spread(t_lo: F64, t_0: F64, t_hi: F64, bounded: bool) -> F64:
+def _spread(t_lo: F64, t_0: F64, t_hi: F64, bounded: bool, t_inside: list[F64] | None = None) -> F64:
     """Thickness sigma from the thickness at the two ends of the position's interval.
 
     Determined position (ends ``m* +- sigma``): the secant ``|T+ - T-| / 2``.
     Bounded only (ends the physical interval): the largest deviation from
     ``T(m*)`` over the interval divided by 1.96, so that the 95 % interval
-    holds every possible position. One end alone where the other has no path.
+    holds every possible position; ``t_inside`` are the thicknesses at
+    positions inside the interval, since ``T(m)`` need not be monotonic and
+    an end can have no path. One end alone where the other has no path.
     """
     dev = np.fmax(np.abs(t_hi - t_0), np.abs(t_lo - t_0))
     if bounded:
+        for t_k in t_inside or []:
+            dev = np.fmax(dev, np.abs(t_k - t_0))
         return dev / 1.96
     half = 0.5 * np.abs(t_hi - t_lo)
     return np.where(np.isfinite(half), half, dev)
@@ -338,16 +346,18 @@ def _spread(t_lo: F64, t_0: F64, t_hi: F64, bounded: bool) -> F64:
 
 def _profile_thickness_shift(
     geo: FrontGeometry, s: F64, target: float, ends: tuple[float, float], bounded: bool, n: float,
-    n_group: float, shape: tuple[int, int], stride: int,
+    n_group: float, shape: tuple[int, int], stride: int, inside: list[F64] | None = None,
 ) -> F64:
     """Thickness sigma of the position from the fronts re-solved at the interval's ends, upsampled to ``shape``.
 
     The fronts at the two ends are solved with the mean range held there, so
-    the shape follows the position as the data want it, not a plain scaling.
+    the shape follows the position as the data want it, not a plain scaling;
+    ``inside`` are fronts the profile solved at positions inside the interval.
     """
     fronts = [_profile_energy(geo, s * (m / target), np.array([m]), n, n_group)[1][0] for m in ends]
     t_lo, t_hi = (_geo_thickness(geo, e, n, n_group) for e in fronts)
-    shift = _spread(t_lo, _geo_thickness(geo, s, n, n_group), t_hi, bounded)
+    t_inside = [_geo_thickness(geo, e, n, n_group) for e in inside or []]
+    shift = _spread(t_lo, _geo_thickness(geo, s, n, n_group), t_hi, bounded, t_inside)
     ok = np.isfinite(shift)
     if not ok.any():
         return np.full(shape, np.nan)
