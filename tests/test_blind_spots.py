@@ -19,8 +19,11 @@ import pytest
 from glassgauge.camera import Intrinsics
 from glassgauge.capture import CaptureSet
 from glassgauge.measurement import Measurement
+from glassgauge.patterns import decode_board
 from glassgauge.patterns.spec import BoardPatternSpec
-from glassgauge.pipeline import MeasureParams, measure
+from glassgauge.pipeline import MeasureParams, choose_indices, measure
+from glassgauge.reconstruct import exit_model, light_paths_from_capture, reconstruct
+from glassgauge.reconstruct.solver_default import _spread
 from glassgauge.simulate import SensorSpec, builtin_scene, simulate_capture
 
 # 4.3 mm per pixel at 650 mm: the 160 mm wedge spans about 37 px, the 110 mm lens about 25 px.
@@ -106,10 +109,9 @@ def test_wedge1_without_a_cue_is_covered_or_not_determined():
 @pytest.mark.xfail(
     strict=True,
     reason=(
-        "issue 12: lens150 without a cue, coverage 0.385 (target >= 0.90): thickness biased -4.9 mm "
-        "(RMSE 5.3 mm) against a median sigma of 2.7 mm; the position's std is taken as 4.0 mm and "
-        "the front range did not settle (seed 3). Finer sampling covers better but not reliably: "
-        "fx 300 (2.2 mm/px) 0.99 / 0.89 (seeds 3 / 4), --downsample 2 with 30 frames 0.99"
+        "issue 12: lens150 without a cue, coverage 0.881 (target >= 0.90) on 109 pixels: thickness biased "
+        "-2.2 mm (RMSE 2.8 mm) against a median sigma of 2.1 mm (seed 3, s6-lens); at full resolution "
+        "(1.1 mm/px, 30 frames) the same scene covers 0.975"
     ),
 )
 def test_strong_lens_without_a_cue_uncertainty_covers_its_error():
@@ -120,12 +122,45 @@ def test_strong_lens_without_a_cue_uncertainty_covers_its_error():
 @pytest.mark.xfail(
     strict=True,
     reason=(
-        "issue 12: lens150 without a cue is measured on 0.107 of its 484 through pixels (target >= 0.65), "
-        "only where the truth is 19.6-22.6 mm (through pixels: 15.7-25.0 mm): the thin rim is lost and "
-        "34 % of the through pixels are holes, 28 % glare (seed 3); fx 300: 0.39 / 0.40, "
-        "--downsample 2: 0.21 of the object mask"
+        "issue 12: lens150 without a cue is measured on 0.225 of its 484 through pixels (target >= 0.65): "
+        "34 % of the through pixels are holes, 28 % glare (seed 3), and the fill is not trusted on a measured "
+        "exit (kept, it measures 0.71 but covers about 0.86; at full resolution 0.74 at 0.81, s6-lens)"
     ),
 )
 def test_strong_lens_without_a_cue_is_measured_on_most_of_its_pixels():
     s = scored("lens150_nomount")
     assert s.measured_share >= 0.65
+
+
+def test_bounded_spread_holds_every_position_inside_the_interval():
+    """Bounded only: the 95 % interval holds the thickness at every position profiled inside the interval.
+
+    T(m) need not be monotonic and an end can have no physical path (NaN):
+    the ends alone then understate the spread.
+    """
+    t_0 = np.array([20.0, 20.0])
+    t_lo = np.array([np.nan, 19.0])  # the near end has no path at the first pixel
+    t_hi = np.array([20.5, 21.0])
+    inside = [np.array([17.0, 20.2]), np.array([18.5, np.nan])]
+    sigma = _spread(t_lo, t_0, t_hi, True, inside)
+    deviations = np.abs(np.stack([t_lo, t_hi, *inside]) - t_0)
+    np.testing.assert_allclose(1.96 * sigma, np.nanmax(deviations, axis=0))
+    # The ends alone would have claimed 0.5 mm at the first pixel against a 3 mm spread.
+    assert 1.96 * _spread(t_lo, t_0, t_hi, True)[0] == pytest.approx(0.5)
+    # A determined position keeps the secant between its ends.
+    np.testing.assert_allclose(_spread(t_lo, t_0, t_hi, False, inside), [0.5, 1.0])
+
+
+def test_exit_model_is_the_solvers_choice_before_solving():
+    """exit_model gives the exit model the solve then uses (the pipeline skips the solve the policy would drop)."""
+    for name, expected in (("lens150_nomount", "measured"), ("plate30", "parallel")):
+        capture = _capture(name, seed=3)
+        decoded = [decode_board(pos.object.ir, capture.board) for pos in capture.positions]
+        paths = light_paths_from_capture(capture, object_decoded=decoded)
+        material = choose_indices(capture, MeasureParams()).material
+        assert exit_model(paths, material) == expected
+        assert reconstruct(paths, material).extra["exit_mode"] == expected
+        # Without an index the solve estimates it: the model cannot be told beforehand.
+        assert exit_model(paths, None) is None
+    notes = scored("lens150_nomount").measurement.notes
+    assert any("filling is not trusted" in note for note in notes)
