@@ -285,6 +285,7 @@ class _FrontSystem:
         self.pat_rows = np.concatenate([diag_idx, self.pi, self.pj])
         self.pat_cols = np.concatenate([diag_idx, self.pj, self.pi])
         self.n_rows = 2 * self.n_pairs + len(self.pin_idx) + (1 if len(self.mode_idx) else 0)
+        self._evaluated: tuple[F64, tuple[F64, F64, F64, F64, Mask, F64, F64]] | None = None
         self.csc_order = np.lexsort((self.pat_rows, self.pat_cols))
         self.csc_indices = self.pat_rows[self.csc_order].astype(np.int32)
         self.csc_indptr = np.concatenate([[0], np.cumsum(np.bincount(self.pat_cols, minlength=self.n_unknown))])
@@ -299,7 +300,10 @@ class _FrontSystem:
 
     def residuals(self, sv: F64, with_jac: bool) -> tuple[F64, Mask, tuple[F64, ...] | None]:
         """Pair residuals of both surfaces, pins and the mode row; feasibility; pair derivatives."""
-        a1, a2, sn1, sn2, ok, u, length = self.model.evaluate(sv)
+        if self._evaluated is None or self._evaluated[0] is not sv:
+            # An accepted trial step is evaluated again with the Jacobian: its light paths are kept.
+            self._evaluated = (sv, self.model.evaluate(sv))
+        a1, a2, sn1, sn2, ok, u, length = self._evaluated[1]
         pi, pj = self.pi, self.pj
         both = ok[pi] & ok[pj]
         derivs: tuple[F64, ...] | None = None
