@@ -158,8 +158,14 @@ def test_exit_model_is_the_solvers_choice_before_solving():
         decoded = [decode_board(pos.object.ir, capture.board) for pos in capture.positions]
         paths = light_paths_from_capture(capture, object_decoded=decoded)
         material = choose_indices(capture, MeasureParams()).material
-        assert exit_model(paths, material) == expected
-        assert reconstruct(paths, material).extra["exit_mode"] == expected
+        check = exit_model(paths, material)
+        assert check is not None and check[0] == expected
+        rec = reconstruct(paths, material)
+        assert rec.extra["exit_mode"] == expected
+        if expected == "parallel":
+            # Its window means stand in for the solve's own: the same result.
+            again = reconstruct(paths, material, smoothed=check[1])
+            np.testing.assert_array_equal(again.thickness_mm, rec.thickness_mm)
         # Without an index the solve estimates it: the model cannot be told beforehand.
         assert exit_model(paths, None) is None
     notes = scored("lens150_nomount").measurement.notes

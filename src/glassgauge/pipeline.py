@@ -61,6 +61,7 @@ from glassgauge.reconstruct.fill import UNTRUSTED_FILL_NOTE, FillDecision, choos
 from glassgauge.reconstruct.holes import SPECULAR_DILATE_PX_AT_512, find_holes, glare_mask, white_ir
 from glassgauge.reconstruct.index import IndexChoice, choose_indices, index_term
 from glassgauge.reconstruct.multipath import correct_multipath
+from glassgauge.reconstruct.smoothing import SmoothedData
 from glassgauge.reconstruct.wiggle import WIGGLE_DETECTION_SLOPE
 
 __all__ = [
@@ -401,20 +402,23 @@ def _solve(
         n_lib, ng_lib = get_material(choice.name).indices(choice.wavelength_nm)
         solver_params = replace(solver_params, index_dispersion=ng_lib - n_lib)
 
-    def solve(light_paths: LightPaths) -> Reconstruction:
+    def solve(light_paths: LightPaths, smoothed: SmoothedData | None = None) -> Reconstruction:
         return reconstruct(
             light_paths,
             choice.material,
             solver_params,
             known_thickness_mm=params.known_thickness_mm,
             known_region=known_region,
+            smoothed=smoothed,
         )
 
     notes: tuple[str, ...] = ()
-    if result.filled.any() and exit_model(result.paths, choice.material, solver_params) == "measured":
+    check = exit_model(result.paths, choice.material, solver_params) if result.filled.any() else None
+    smoothed = None if check is None else check[1]
+    if check is not None and check[0] == "measured":
         # choose_fill would drop the fill (rule 1): the solve with it, the costliest stage, is skipped.
-        result, notes = _fill(unfilled, holes, None, guide), (UNTRUSTED_FILL_NOTE,)
-    rec = solve(result.paths)
+        result, notes, smoothed = _fill(unfilled, holes, None, guide), (UNTRUSTED_FILL_NOTE,), None
+    rec = solve(result.paths, smoothed)
     corr = CorrectionParams() if params.corrections is None else params.corrections
     rec, unfilled, fixed = correct_multipath(solve, capture, rec, unfilled, result.paths, corrections, corr)
     result = replace(result, paths=fixed)

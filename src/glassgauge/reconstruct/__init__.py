@@ -47,7 +47,7 @@ from glassgauge.reconstruct.paths import (
     solve_segment,
 )
 from glassgauge.reconstruct.result import ExitName, Reconstruction, SolverParams
-from glassgauge.reconstruct.smoothing import exit_is_measured, smooth_data
+from glassgauge.reconstruct.smoothing import SmoothedData, exit_is_measured, smooth_data
 from glassgauge.reconstruct.solver_default import solve_default
 from glassgauge.reconstruct.solver_paper import solve_paper
 
@@ -164,19 +164,26 @@ def _uncrop(rec: Reconstruction, win: tuple[slice, slice], shape: tuple[int, int
 
 def exit_model(
     light_paths: LightPaths, material: Material | None, params: SolverParams | None = None
-) -> ExitName | None:
+) -> tuple[ExitName, SmoothedData] | None:
     """The default solver's exit model for these light paths (its stage 2) without solving.
 
     What :func:`reconstruct` would put in ``extra["exit_mode"]``, at the cost
-    of the window means only. None where it cannot be told beforehand: no
+    of the window means only; they come back too, for ``reconstruct(...,
+    smoothed=...)`` of the same light paths, so that a solve that follows
+    does not repeat them. None where the model cannot be told beforehand: no
     index given (estimated in the solve) or the paper solver.
     """
     params = SolverParams() if params is None else params
     n, n_g = _resolve_indices(material)
     if n is None or n_g is None or params.solver == "paper":
         return None
-    cropped, _ = _crop(light_paths, margin=params.window + params.hole_margin_px + 2)
-    return "measured" if exit_is_measured(smooth_data(cropped, n, n_g, params), params) else "parallel"
+    cropped, _ = _crop(light_paths, margin=_crop_margin(params))
+    data = smooth_data(cropped, n, n_g, params)
+    return ("measured" if exit_is_measured(data, params) else "parallel"), data
+
+
+def _crop_margin(params: SolverParams) -> int:
+    return params.window + params.hole_margin_px + 2
 
 
 def reconstruct(
@@ -186,6 +193,7 @@ def reconstruct(
     *,
     known_thickness_mm: float | None = None,
     known_region: ArrayLike | None = None,
+    smoothed: SmoothedData | None = None,
 ) -> Reconstruction:
     """Front and back surfaces and the thickness map of a transparent object.
 
@@ -203,6 +211,9 @@ def reconstruct(
         Thickness of ``known_region``, mm (only for index estimation).
     known_region : array_like of bool, shape (H, W), optional
         Pixels of known thickness.
+    smoothed : SmoothedData, optional
+        The default solver's stage 1 on these light paths, from
+        :func:`exit_model` with the same material and params (not recomputed).
 
     Returns
     -------
@@ -223,7 +234,7 @@ def reconstruct(
     n, n_g = _resolve_indices(material)
     n_std = 0.0
     estimate: IndexEstimate | None = None
-    cropped, window = _crop(light_paths, margin=params.window + params.hole_margin_px + 2)
+    cropped, window = _crop(light_paths, margin=_crop_margin(params))
     if n is None or n_g is None:
         if known_thickness_mm is None or known_region is None:
             raise GlassgaugeError(
@@ -243,7 +254,7 @@ def reconstruct(
     if params.solver == "paper":
         result = solve_paper(cropped, n, n_g, params)
     else:
-        result = solve_default(cropped, n, n_g, params)
+        result = solve_default(cropped, n, n_g, params, smoothed if estimate is None else None)
     result = _uncrop(result, window, light_paths.shape)
     if estimate is not None:
         result = replace(result, n_std=float(n_std), extra={**result.extra, "index_estimate": estimate})

@@ -471,7 +471,9 @@ def _determination(
     return source, determined, std, True, ""
 
 
-def solve_default(lp: LightPaths, n: float, n_group: float, params: SolverParams) -> Reconstruction:
+def solve_default(
+    lp: LightPaths, n: float, n_group: float, params: SolverParams, smoothed: SmoothedData | None = None
+) -> Reconstruction:
     """Reconstruct with the default solver (module docstring, docs/solver.md).
 
     Parameters
@@ -482,13 +484,18 @@ def solve_default(lp: LightPaths, n: float, n_group: float, params: SolverParams
         Phase and group index.
     params : SolverParams
         Weights and modes.
+    smoothed : SmoothedData, optional
+        Stage 1 already computed on ``lp`` with the same indices and params
+        (``reconstruct.exit_model``); None computes it.
 
     Returns
     -------
     Reconstruction
     """
     t_start = time.perf_counter()
-    data = smooth_data(lp, n, n_group, params)
+    data = smooth_data(lp, n, n_group, params) if smoothed is None else smoothed
+    if data.mask.shape != lp.shape:
+        raise GlassgaugeError(f"smoothed: expected stage 1 of shape {lp.shape}, got {data.mask.shape}")
     exit_name, data = choose_exit_model(data, lp, params)
     cf, sigma_cf = _plate_start(data, lp, n, n_group)
     mask = data.mask & cf.feasible if exit_name == "parallel" else data.mask.copy()
