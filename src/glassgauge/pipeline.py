@@ -283,6 +283,9 @@ def measure(
             object_decoded=object_decoded,
             reference_residual_sigma_px=_residual_sigma_px(params, intr.width),
         )
+        if paths.markers is not None:
+            # A bright marker looks specular to the hole test, but its depth is the position cue: never fill it.
+            holes = holes & ~paths.markers
     guide_ir = white_ir(capture, "object")
     fill_params = params.fill_params(progress)
     with timer.stage("patching"):

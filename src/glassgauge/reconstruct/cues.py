@@ -275,39 +275,30 @@ def _mount_cue(lp: LightPaths, mask: Mask, params: SolverParams) -> MountCue:
 
 
 def _marker_range(
-    path_mm: F64, sigma_mm: F64, rows: NDArray[np.intp], cols: NDArray[np.intp], centre_rc: tuple[float, float]
-) -> tuple[float, float] | None:
-    """A marker's range at its centre and its standard uncertainty, from its pixels' paths, mm.
+    path_mm: F64, sigma_mm: F64, rows: NDArray[np.intp], cols: NDArray[np.intp]
+) -> tuple[float, float, tuple[float, float]] | None:
+    """A marker's range, its standard uncertainty (mm) and the pixel ``(row, col)`` it holds at.
 
-    A pixel that the marker covers only in part mixes in the farther return
-    through the glass, and a mixed return only lengthens the path. A plane in
-    the pixel coordinates is fitted to the marker's pixels with the long ones
-    dropped (more than ``max(3 sigma, 0.5 mm)`` above the fit, starting from
-    the nearer half) and read at the centre; its uncertainty is the fit's
-    standard error at the centre. None: fewer than 3 finite pixels.
+    ``path_mm, sigma_mm`` are the marker's unmixed paths and their
+    uncertainties (:func:`glassgauge.reconstruct.opaque.unmix_marker_paths`):
+    a pixel the marker covers only in part carries the uncertainty of its
+    unmixing, which does not average down. The pixels within a factor 2 of
+    the smallest ``sigma`` (the marker's interior) give the weighted mean
+    ``sum(w D) / sum(w)``, ``w = 1 / sigma^2``, at their weighted centroid; its
+    uncertainty is their typical ``sigma``, ``sqrt(n / sum(w))``, or their
+    weighted scatter when larger. None: no finite pixel.
     """
-    ok = np.isfinite(path_mm)
-    if int(ok.sum()) < 3:
+    ok = np.isfinite(path_mm) & np.isfinite(sigma_mm) & (sigma_mm > 0)
+    if not ok.any():
         return None
-    values, v, u = path_mm[ok], rows[ok] - centre_rc[0], cols[ok] - centre_rc[1]
-    sig = np.where(np.isfinite(sigma_mm[ok]), sigma_mm[ok], 0.0)
-    tol = max(3.0 * float(np.median(sig)), 0.5)
-    design = np.stack([np.ones_like(values), u, v], axis=1).astype(np.float64)
-    keep = values <= np.median(values)
-    for _ in range(6):
-        if int(keep.sum()) < 3:
-            # Too few unmixed pixels for a plane: the mean of the nearest ones.
-            near = values <= values.min() + tol
-            return float(np.mean(values[near])), float(np.median(sig)) + float(np.ptp(values[near])) / np.sqrt(12.0)
-        coef, *_ = np.linalg.lstsq(design[keep], values[keep], rcond=None)
-        new = values - design @ coef <= tol
-        if np.array_equal(new, keep):
-            break
-        keep = new
-    resid = values[keep] - design[keep] @ coef
-    dof = max(int(keep.sum()) - 3, 1)
-    scale = max(float(np.sqrt(resid @ resid / dof)), float(np.median(sig)))
-    return float(coef[0]), scale / np.sqrt(float(keep.sum()))
+    use = ok & (sigma_mm <= 2.0 * float(np.min(sigma_mm[ok])))
+    w = 1.0 / sigma_mm[use] ** 2
+    values = path_mm[use]
+    mean = float(np.sum(w * values) / np.sum(w))
+    typical = float(np.sqrt(values.size / np.sum(w)))
+    scatter = float(np.sqrt(np.sum(w * (values - mean) ** 2) / np.sum(w)))
+    centre = (float(np.sum(w * rows[use]) / np.sum(w)), float(np.sum(w * cols[use]) / np.sum(w)))
+    return mean, max(typical, scatter), centre
 
 
 def _marker_cue(lp: LightPaths, mask: Mask, params: SolverParams) -> MarkerCue:
@@ -321,8 +312,7 @@ def _marker_cue(lp: LightPaths, mask: Mask, params: SolverParams) -> MarkerCue:
     for k in range(1, n_blobs + 1):
         blob = labels == k
         rows, cols = np.nonzero(blob)
-        centre = (float(rows.mean()), float(cols.mean()))
-        estimate = _marker_range(lp.path_mm[blob], lp.sigma_path_mm[blob], rows, cols, centre)
+        estimate = _marker_range(lp.path_mm[blob], lp.sigma_path_mm[blob], rows, cols)
         if estimate is None:
             continue
         # Past the margins the cleaning drops around the marker (mixed edge, holes), then rim_px of object.
@@ -331,14 +321,15 @@ def _marker_cue(lp: LightPaths, mask: Mask, params: SolverParams) -> MarkerCue:
         if not near.any():
             continue
         ring_id[near] = len(ranges_mm) + 1
-        centres.append(centre)
-        ranges_mm.append(estimate[0])
+        centres.append(estimate[2])
+        # The marker's face lies its thickness in front of the glass.
+        ranges_mm.append(estimate[0] + params.marker_thickness_mm)
         var_sum += estimate[1] ** 2
     n_used = len(ranges_mm)
     if n_used == 0:
         raise GlassgaugeError("position_cue='markers': no marker lies beside a measured pixel of the object")
-    # The floor (sticker thickness, a mixed cluster) is common to all markers: it does not average down.
-    std = np.sqrt(var_sum / n_used**2 + params.marker_floor_mm**2)
+    # Unmixing errors share their sign over all markers and the floor is common: neither averages down.
+    std = np.sqrt(var_sum / n_used + params.marker_floor_mm**2 + (0.5 * params.marker_thickness_mm) ** 2)
     return MarkerCue(std_mm=float(std), ring_id=ring_id, centre_rc=tuple(centres), range_mm=tuple(ranges_mm))
 
 

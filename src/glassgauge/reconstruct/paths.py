@@ -32,7 +32,7 @@ from glassgauge.patterns import BoardCalibration, BoardDecode
 from glassgauge.reconstruct.board_calibration import CalibratedBoards, calibrate_board_positions
 from glassgauge.reconstruct.depth import depth_stack_to_path
 from glassgauge.reconstruct.object_region import RegionParams, attenuating_regions, object_region
-from glassgauge.reconstruct.opaque import detect_markers, detect_mount
+from glassgauge.reconstruct.opaque import detect_markers, detect_mount, markers_of_capture
 from glassgauge.reconstruct.wiggle import reference_wiggle_slope
 
 __all__ = [
@@ -570,11 +570,7 @@ def light_paths_from_capture(
         object_mask, rejected = _confirm_capture(capture, object_mask, rejected, region, seen_directly)
         n_rejected = int(rejected.sum())
     reference1 = boards.reference_path_mm[0]
-    # Saturated IR is the front surface's glare, which reads nearer than the board like a marker.
-    saturation = getattr(sensor, "ir_saturation", None)
-    ir1 = np.asarray(capture.positions[0].object.ir, dtype=np.float64)
-    glare = (ir1 >= 0.99 * float(65535.0 if saturation is None else saturation)).any(axis=0)
-    markers = detect_markers(measured1, reference1, np.asarray(object_mask, dtype=bool), exclude=glare)
+    markers, d1, s1 = markers_of_capture(capture, boards, measured1, d1, s1, np.asarray(object_mask, dtype=bool))
     mount_info = capture.metadata.get("mount")
     if mount_mask is None and isinstance(mount_info, dict) and mount_info.get("kind", "none") != "none":
         mount_mask = detect_mount(measured1, reference1) & ~markers

@@ -83,6 +83,10 @@ class SolverParams:
     marker_floor_mm : float
         Systematic uncertainty of a marker's depth as the front range beside
         it (sticker thickness, mixed returns at its edge), mm.
+    marker_thickness_mm : float
+        Thickness of a front-surface marker, mm: its face is this much nearer
+        than the glass under it (0.1 mm: a paper label or matte tape); half
+        of it enters the cue's uncertainty.
     rim_px : int
         Width (pixels) of the rim of object pixels next to the mount used by
         the mount cue.
@@ -148,6 +152,7 @@ class SolverParams:
     thickness_tol_mm: float = 1.0
     profile_steps: int = 15
     marker_floor_mm: float = 0.2
+    marker_thickness_mm: float = 0.1
     rim_px: int = 4
     iterations: int = 8
     levels: int = 3
@@ -191,7 +196,9 @@ class SolverParams:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
                 raise GlassgaugeError(f"SolverParams.{name}: expected a positive number, got {value!r}")
-        for name in ("paper_lambda", "index_dispersion", "clip_sigma", "distance_std_mm", "marker_floor_mm"):
+        nonneg = ("paper_lambda", "index_dispersion", "clip_sigma", "distance_std_mm", "marker_floor_mm")
+        nonneg += ("marker_thickness_mm",)
+        for name in nonneg:
             value = getattr(self, name)
             if not isinstance(value, int | float) or not np.isfinite(value) or value < 0:
                 raise GlassgaugeError(f"SolverParams.{name}: expected a number >= 0, got {value!r}")
