@@ -288,11 +288,13 @@ def _marker_range(
     uncertainty is their typical ``sigma``, ``sqrt(n / sum(w))``, or their
     weighted scatter when larger. None: no finite pixel.
     """
-    ok = np.isfinite(path_mm) & np.isfinite(sigma_mm) & (sigma_mm > 0)
+    ok = np.isfinite(path_mm) & np.isfinite(sigma_mm)
     if not ok.any():
         return None
-    use = ok & (sigma_mm <= 2.0 * float(np.min(sigma_mm[ok])))
-    w = 1.0 / sigma_mm[use] ** 2
+    # A noiseless path (sigma 0) gets a tiny weight floor instead of a division by zero.
+    sig = np.maximum(sigma_mm, 1e-6)
+    use = ok & (sig <= 2.0 * float(np.min(sig[ok])))
+    w = 1.0 / sig[use] ** 2
     values = path_mm[use]
     mean = float(np.sum(w * values) / np.sum(w))
     typical = float(np.sqrt(values.size / np.sum(w)))
