@@ -62,6 +62,7 @@ SOLVER_OPTIONS: dict[str, tuple[str, str]] = {
     ),
     "profile_steps": ("--profile-steps", "positions on the energy profile along the position mode (count)"),
     "marker_floor_mm": ("--marker-floor-mm", "systematic uncertainty of a marker's depth as the front range, mm"),
+    "marker_thickness_mm": ("--marker-thickness-mm", "thickness of the front-surface markers (stickers, tape), mm"),
     "rim_px": ("--rim-px", "width of the object rim next to the mount used by the mount cue, pixels"),
     "iterations": ("--iterations", "outer iterations of the default solver per level (count)"),
     "levels": ("--levels", "coarse-to-fine levels of the default solver (count, stride 2**k)"),
