@@ -191,7 +191,8 @@ def detect_markers(
         raise GlassgaugeError(
             f"detect_markers: expected (H, W) maps of one shape, got {obj.shape}, {ref.shape}, {glass.shape}"
         )
-    if (irw is None) != (irb is None) or (irw is not None and (irw.shape != obj.shape or irb.shape != obj.shape)):
+    shapes = {a.shape for a in (irw, irb) if a is not None}
+    if (irw is None) != (irb is None) or not shapes <= {obj.shape}:
         raise GlassgaugeError(f"ir_white, ir_black: expected both or neither, of shape {obj.shape}")
     if not (np.isfinite(min_gap_mm) and min_gap_mm > 0):
         raise GlassgaugeError(f"min_gap_mm: expected a positive gap in mm, got {min_gap_mm!r}")

@@ -196,8 +196,8 @@ class SolverParams:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
                 raise GlassgaugeError(f"SolverParams.{name}: expected a positive number, got {value!r}")
-        nonneg = ("paper_lambda", "index_dispersion", "clip_sigma", "distance_std_mm", "marker_floor_mm")
-        nonneg += ("marker_thickness_mm",)
+        nonneg: tuple[str, ...] = ("paper_lambda", "index_dispersion", "clip_sigma", "distance_std_mm")
+        nonneg += ("marker_floor_mm", "marker_thickness_mm")
         for name in nonneg:
             value = getattr(self, name)
             if not isinstance(value, int | float) or not np.isfinite(value) or value < 0:
