@@ -7,6 +7,7 @@ capture with markers and on the same scene without them.
 from __future__ import annotations
 
 from dataclasses import replace
+from functools import cache
 
 import numpy as np
 import pytest
@@ -14,7 +15,9 @@ from scipy import ndimage
 
 from glassgauge.camera import Intrinsics
 from glassgauge.errors import GlassgaugeError
+from glassgauge.metrics import coverage
 from glassgauge.patterns.spec import BoardPatternSpec
+from glassgauge.pipeline import MeasureParams, measure
 from glassgauge.reconstruct import SolverParams, detect_markers, light_paths_from_capture
 from glassgauge.reconstruct.cues import _marker_range
 from glassgauge.reconstruct.opaque import unmix_marker_paths
@@ -111,6 +114,7 @@ def test_marker_thickness_is_validated():
         SolverParams(marker_thickness_mm=-0.1)
 
 
+@cache
 def _plate_capture(with_markers: bool):
     """plate30 on a 128 x 106 camera (5 frames) with 20 mm markers (about 4.6 pixels): one interior pixel each."""
     scene = replace(
@@ -145,3 +149,15 @@ def test_markers_found_on_a_simulated_plate_and_none_without(with_markers):
         assert est is not None
         r, c = (round(x) for x in est[2])
         assert abs(est[0] - cap.ground_truth.path_mm[0][r, c]) <= 3.0 * est[1]
+
+
+def test_markers_place_a_simulated_plate_and_the_interval_covers_the_truth():
+    cap = _plate_capture(True)
+    m = measure(cap, MeasureParams())
+    assert m.position_source == "markers"
+    # 20 mm markers hold unmixed pixels: the cue is a few mm at most, and it is in the budget.
+    assert m.position_std_mm is not None and 0.2 < m.position_std_mm < 5.0
+    truth = cap.ground_truth
+    region = truth.masks["object"] & m.valid
+    assert region.sum() > 200
+    assert coverage(m.thickness_mm, truth.thickness_mm, m.uncertainty_mm, 0.95, mask=region) >= 0.9
