@@ -127,28 +127,30 @@ class DistanceCue(PositionCue):
 
 
 def _centre_ratio(s: F64, ring: Mask, centre_rc: tuple[float, float], max_change: float = 0.005) -> float:
-    """``s(centre) / mean(s)`` over one marker's ring, ``s`` fitted by a quadratic in the pixel coordinates.
+    """``s(centre) / mean(s)`` over one marker's ring, ``s`` fitted by a polynomial in the pixel coordinates.
 
     A marker hides the front surface under it; the ring's mean front range is
     not the range at the marker on a tilted or curved surface (on a lens of
     radius R the ring's mean lies about ``<rho^2> / 2R`` away: about 1 mm for a
-    20 mm ring at R = 150 mm), so the front is carried to the marker's centre.
-    Only where the ring surrounds the marker (no gap of directions over 90
-    degrees) and at least 12 pixels hold the fit; a carried range more than
-    ``max_change`` (relative) from the ring's mean is an extrapolation, not a
-    surface, and the ring's mean is kept (ratio 1).
+    20 mm ring at R = 150 mm), so the front is carried to the marker's centre:
+    by a quadratic where the ring surrounds the marker (no gap of directions
+    over 90 degrees), else by a plane (a marker near an outline has its ring
+    on one side: on ``wedge1_markers`` the ring's mean lay 2 mm behind the
+    markers' range). At least 12 pixels hold the fit; a carried range more
+    than ``max_change`` (relative) from the ring's mean is an extrapolation,
+    not a surface, and the ring's mean is kept (ratio 1).
     """
     rows, cols = np.nonzero(ring & np.isfinite(s))
     if rows.size < 12:
         return 1.0
-    v, u = rows - centre_rc[0], cols - centre_rc[1]
+    v, u = (rows - centre_rc[0]).astype(np.float64), (cols - centre_rc[1]).astype(np.float64)
     angles = np.sort(np.arctan2(v, u))
     gaps = np.diff(np.concatenate([angles, angles[:1] + 2.0 * np.pi]))
-    if float(gaps.max()) > 0.5 * np.pi:
-        return 1.0
-    design = np.stack([np.ones_like(u, dtype=np.float64), u, v, u * u, u * v, v * v], axis=1).astype(np.float64)
+    terms = [np.ones_like(u), u, v]
+    if float(gaps.max()) <= 0.5 * np.pi:
+        terms += [u * u, u * v, v * v]
     values = s[rows, cols]
-    coef, *_ = np.linalg.lstsq(design, values, rcond=None)
+    coef, *_ = np.linalg.lstsq(np.stack(terms, axis=1), values, rcond=None)
     ratio = float(coef[0] / np.mean(values))
     return ratio if abs(ratio - 1.0) <= max_change else 1.0
 
