@@ -127,28 +127,30 @@ class DistanceCue(PositionCue):
 
 
 def _centre_ratio(s: F64, ring: Mask, centre_rc: tuple[float, float], max_change: float = 0.005) -> float:
-    """``s(centre) / mean(s)`` over one marker's ring, ``s`` fitted by a quadratic in the pixel coordinates.
+    """``s(centre) / mean(s)`` over one marker's ring, ``s`` fitted by a polynomial in the pixel coordinates.
 
     A marker hides the front surface under it; the ring's mean front range is
     not the range at the marker on a tilted or curved surface (on a lens of
     radius R the ring's mean lies about ``<rho^2> / 2R`` away: about 1 mm for a
-    20 mm ring at R = 150 mm), so the front is carried to the marker's centre.
-    Only where the ring surrounds the marker (no gap of directions over 90
-    degrees) and at least 12 pixels hold the fit; a carried range more than
-    ``max_change`` (relative) from the ring's mean is an extrapolation, not a
-    surface, and the ring's mean is kept (ratio 1).
+    20 mm ring at R = 150 mm), so the front is carried to the marker's centre:
+    by a quadratic where the ring surrounds the marker (no gap of directions
+    over 90 degrees), else by a plane (a marker near an outline has its ring
+    on one side: on ``wedge1_markers`` the ring's mean lay 2 mm behind the
+    markers' range). At least 12 pixels hold the fit; a carried range more
+    than ``max_change`` (relative) from the ring's mean is an extrapolation,
+    not a surface, and the ring's mean is kept (ratio 1).
     """
     rows, cols = np.nonzero(ring & np.isfinite(s))
     if rows.size < 12:
         return 1.0
-    v, u = rows - centre_rc[0], cols - centre_rc[1]
+    v, u = (rows - centre_rc[0]).astype(np.float64), (cols - centre_rc[1]).astype(np.float64)
     angles = np.sort(np.arctan2(v, u))
     gaps = np.diff(np.concatenate([angles, angles[:1] + 2.0 * np.pi]))
-    if float(gaps.max()) > 0.5 * np.pi:
-        return 1.0
-    design = np.stack([np.ones_like(u, dtype=np.float64), u, v, u * u, u * v, v * v], axis=1).astype(np.float64)
+    terms = [np.ones_like(u), u, v]
+    if float(gaps.max()) <= 0.5 * np.pi:
+        terms += [u * u, u * v, v * v]
     values = s[rows, cols]
-    coef, *_ = np.linalg.lstsq(design, values, rcond=None)
+    coef, *_ = np.linalg.lstsq(np.stack(terms, axis=1), values, rcond=None)
     ratio = float(coef[0] / np.mean(values))
     return ratio if abs(ratio - 1.0) <= max_change else 1.0
 
@@ -275,39 +277,32 @@ def _mount_cue(lp: LightPaths, mask: Mask, params: SolverParams) -> MountCue:
 
 
 def _marker_range(
-    path_mm: F64, sigma_mm: F64, rows: NDArray[np.intp], cols: NDArray[np.intp], centre_rc: tuple[float, float]
-) -> tuple[float, float] | None:
-    """A marker's range at its centre and its standard uncertainty, from its pixels' paths, mm.
+    path_mm: F64, sigma_mm: F64, rows: NDArray[np.intp], cols: NDArray[np.intp]
+) -> tuple[float, float, tuple[float, float]] | None:
+    """A marker's range, its standard uncertainty (mm) and the pixel ``(row, col)`` it holds at.
 
-    A pixel that the marker covers only in part mixes in the farther return
-    through the glass, and a mixed return only lengthens the path. A plane in
-    the pixel coordinates is fitted to the marker's pixels with the long ones
-    dropped (more than ``max(3 sigma, 0.5 mm)`` above the fit, starting from
-    the nearer half) and read at the centre; its uncertainty is the fit's
-    standard error at the centre. None: fewer than 3 finite pixels.
+    ``path_mm, sigma_mm`` are the marker's unmixed paths and their
+    uncertainties (:func:`glassgauge.reconstruct.opaque.unmix_marker_paths`):
+    a pixel the marker covers only in part carries the uncertainty of its
+    unmixing, which does not average down. The pixels within a factor 2 of
+    the smallest ``sigma`` (the marker's interior) give the weighted mean
+    ``sum(w D) / sum(w)``, ``w = 1 / sigma^2``, at their weighted centroid; its
+    uncertainty is their typical ``sigma``, ``sqrt(n / sum(w))``, or their
+    weighted scatter when larger. None: no finite pixel.
     """
-    ok = np.isfinite(path_mm)
-    if int(ok.sum()) < 3:
+    ok = np.isfinite(path_mm) & np.isfinite(sigma_mm)
+    if not ok.any():
         return None
-    values, v, u = path_mm[ok], rows[ok] - centre_rc[0], cols[ok] - centre_rc[1]
-    sig = np.where(np.isfinite(sigma_mm[ok]), sigma_mm[ok], 0.0)
-    tol = max(3.0 * float(np.median(sig)), 0.5)
-    design = np.stack([np.ones_like(values), u, v], axis=1).astype(np.float64)
-    keep = values <= np.median(values)
-    for _ in range(6):
-        if int(keep.sum()) < 3:
-            # Too few unmixed pixels for a plane: the mean of the nearest ones.
-            near = values <= values.min() + tol
-            return float(np.mean(values[near])), float(np.median(sig)) + float(np.ptp(values[near])) / np.sqrt(12.0)
-        coef, *_ = np.linalg.lstsq(design[keep], values[keep], rcond=None)
-        new = values - design @ coef <= tol
-        if np.array_equal(new, keep):
-            break
-        keep = new
-    resid = values[keep] - design[keep] @ coef
-    dof = max(int(keep.sum()) - 3, 1)
-    scale = max(float(np.sqrt(resid @ resid / dof)), float(np.median(sig)))
-    return float(coef[0]), scale / np.sqrt(float(keep.sum()))
+    # A noiseless path (sigma 0) gets a tiny weight floor instead of a division by zero.
+    sig = np.maximum(sigma_mm, 1e-6)
+    use = ok & (sig <= 2.0 * float(np.min(sig[ok])))
+    w = 1.0 / sig[use] ** 2
+    values = path_mm[use]
+    mean = float(np.sum(w * values) / np.sum(w))
+    typical = float(np.sqrt(values.size / np.sum(w)))
+    scatter = float(np.sqrt(np.sum(w * (values - mean) ** 2) / np.sum(w)))
+    centre = (float(np.sum(w * rows[use]) / np.sum(w)), float(np.sum(w * cols[use]) / np.sum(w)))
+    return mean, max(typical, scatter), centre
 
 
 def _marker_cue(lp: LightPaths, mask: Mask, params: SolverParams) -> MarkerCue:
@@ -321,8 +316,7 @@ def _marker_cue(lp: LightPaths, mask: Mask, params: SolverParams) -> MarkerCue:
     for k in range(1, n_blobs + 1):
         blob = labels == k
         rows, cols = np.nonzero(blob)
-        centre = (float(rows.mean()), float(cols.mean()))
-        estimate = _marker_range(lp.path_mm[blob], lp.sigma_path_mm[blob], rows, cols, centre)
+        estimate = _marker_range(lp.path_mm[blob], lp.sigma_path_mm[blob], rows, cols)
         if estimate is None:
             continue
         # Past the margins the cleaning drops around the marker (mixed edge, holes), then rim_px of object.
@@ -331,14 +325,15 @@ def _marker_cue(lp: LightPaths, mask: Mask, params: SolverParams) -> MarkerCue:
         if not near.any():
             continue
         ring_id[near] = len(ranges_mm) + 1
-        centres.append(centre)
-        ranges_mm.append(estimate[0])
+        centres.append(estimate[2])
+        # The marker's face lies its thickness in front of the glass.
+        ranges_mm.append(estimate[0] + params.marker_thickness_mm)
         var_sum += estimate[1] ** 2
     n_used = len(ranges_mm)
     if n_used == 0:
         raise GlassgaugeError("position_cue='markers': no marker lies beside a measured pixel of the object")
-    # The floor (sticker thickness, a mixed cluster) is common to all markers: it does not average down.
-    std = np.sqrt(var_sum / n_used**2 + params.marker_floor_mm**2)
+    # Unmixing errors share their sign over all markers and the floor is common: neither averages down.
+    std = np.sqrt(var_sum / n_used + params.marker_floor_mm**2 + (0.5 * params.marker_thickness_mm) ** 2)
     return MarkerCue(std_mm=float(std), ring_id=ring_id, centre_rc=tuple(centres), range_mm=tuple(ranges_mm))
 
 
