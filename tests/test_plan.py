@@ -162,6 +162,15 @@ def test_usable_pixels_keep_clear_of_the_mixed_outline() -> None:
     assert not (geo.usable & ~bare.usable).any()
 
 
+def test_glare_is_in_view_while_the_plates_normal_points_at_its_glass() -> None:
+    # 200 mm at 650 mm subtends +-8.7 deg: the ray along the normal of a plate tilted less meets the glass.
+    st = StationSpec()
+    assert predict(CAM_B2, ObjectSpec(tilt_deg=0.0), st).glare_on_glass
+    assert predict(CAM_B2, ObjectSpec(tilt_deg=5.0), st).glare_on_glass
+    assert not predict(CAM_B2, ObjectSpec(tilt_deg=12.0), st).glare_on_glass
+    assert not predict(CAM_B2, ObjectSpec(tilt_deg=20.0), st).glare_on_glass
+
+
 def test_footprint_on_a_fronto_parallel_board_is_z_over_f() -> None:
     # A pinhole camera: the board point of pixel u is z (u - cx) / fx, so the footprint is z / f everywhere.
     cam = replace(CAM2, intrinsics=replace(CAM2.intrinsics, dist=(0.0, 0.0, 0.0, 0.0, 0.0)))

@@ -200,4 +200,11 @@ def _text(out: dict[str, Any]) -> str:
             f"{100 * p['detect_fraction']:.0f} % of the glass (its excess path is near the thresholds, "
             "docs/planning.md)."
         )
+    glare = [p for p in out["predictions"] if p.get("glare_on_glass")]
+    if glare:
+        lines.append(
+            "Note: the front face mirrors the camera's light source into the view (the ray along the plate's "
+            "normal meets the glass): a glare hole the patcher fills, whose error is not in the RMSE above; "
+            "tilting the plate until its normal points a few degrees off the glass avoids it (docs/planning.md)."
+        )
     return "\n".join(lines)

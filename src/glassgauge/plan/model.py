@@ -57,6 +57,7 @@ __all__ = [
     "board_sigma_mm",
     "board_spec",
     "depth_sigma_mm",
+    "glare_on_glass",
     "ir_relative_noise",
     "mtf",
     "predict",
@@ -173,6 +174,22 @@ def board_decode_checks(
         foot = float(np.median(geo.pixel_mm_at_board[k][sel]))
         through.append(decode_check(spec, foot, camera.lens_blur_sigma_px, levels, camera.tof))
     return direct, through
+
+
+def glare_on_glass(camera: CameraModel, geo: PlateGeometry) -> bool:
+    """Whether the front face mirrors the camera's own light source into a glass pixel.
+
+    A plane reflects the emitter (next to the lens) back into the camera along
+    its normal: the pixel whose ray is nearest the normal ``N`` (largest
+    ``V1.N``) sees the specular glare when that ray is within one pixel's
+    angle ``1/f`` of ``N`` (the normal's direction is inside the image) and
+    meets the glass (physics.md: 100-250 times the board's return, a hole).
+    """
+    if not np.isfinite(geo.cos_incidence).any():
+        return False
+    k = int(np.nanargmax(geo.cos_incidence))
+    f = 0.5 * (camera.camera.fx + camera.camera.fy)
+    return bool(geo.glass.flat[k] and geo.cos_incidence.flat[k] >= math.cos(1.0 / f))
 
 
 def region_detection(
@@ -302,6 +319,10 @@ class Prediction:
         The decoder accepts both positions' stacks seen directly.
     decode_reason : str
         The decoder's message for the first refused position, else empty.
+    glare_on_glass : bool
+        The front face mirrors the emitter into a glass pixel
+        (:func:`glare_on_glass`): a hole the patcher fills, whose error is
+        not in ``rmse_mm``.
     pixels : int
         Measured pixels.
     """
@@ -327,6 +348,7 @@ class Prediction:
     decode_valid_fraction: float
     decodes: bool
     decode_reason: str
+    glare_on_glass: bool
     pixels: int
 
     def to_dict(self) -> dict[str, float | int | bool | str]:
@@ -434,6 +456,7 @@ def predict(
         decode_valid_fraction=min(c.valid_fraction for c in direct),
         decodes=not refused,
         decode_reason=refused[0] if refused else "",
+        glare_on_glass=glare_on_glass(camera, geo),
         pixels=int(sel.sum()),
     )
 
