@@ -350,6 +350,15 @@ def _combine_uncertainty(
     budget["index"] = float(np.sqrt(np.mean(index_mm[measured] ** 2))) if measured.any() else float("nan")
     if "combined" in budget:
         budget["combined"] = float(np.hypot(budget["combined"], budget["index"]))
+    mp_mm = float(budget.get("multipath", 0.0))
+    if corrections.multipath_model == "profile" and rec.thickness_determined and mp_mm > params.solver.thickness_tol_mm:
+        # The gap's range left by the position's profile is the same kind of not-determined as the position's own.
+        reason = (
+            f"nothing fixes the object's distance along the rays, so the board-glass multipath gap is unknown: its "
+            f"possible error moves the thickness by {mp_mm:.2f} mm (1 sigma); put a mount in view, give a measured "
+            "front distance (--front-distance-mm) or use a retroreflective board"
+        )
+        rec = replace(rec, thickness_determined=False, not_determined_reason=reason)
     return rec, budget, n_group_std
 
 

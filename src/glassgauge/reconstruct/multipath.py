@@ -41,15 +41,16 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 from scipy import ndimage, special
 
-from glassgauge import tof
 from glassgauge.camera import undistort_normalized
 from glassgauge.capture import CaptureSet, Condition
 from glassgauge.patterns.board import fit_plane_robust
 from glassgauge.reconstruct.corrections import CorrectionParams, CorrectionReport, drift_offset_sigma_mm
 from glassgauge.reconstruct.depth import depth_stack_to_path
+from glassgauge.reconstruct.multipath_model import multipath_error_mm, multipath_response_mm
+from glassgauge.reconstruct.multipath_profile import profile_gap
 from glassgauge.reconstruct.paths import LightPaths
 from glassgauge.reconstruct.result import Reconstruction
 
@@ -58,6 +59,7 @@ __all__ = [
     "constrained_strength",
     "correct_multipath",
     "estimate_multipath",
+    "fit_pixels",
     "multipath_error_mm",
     "multipath_response_mm",
     "position_difference",
@@ -66,32 +68,6 @@ __all__ = [
 
 F64 = NDArray[np.float64]
 Mask = NDArray[np.bool_]
-
-_C_MM_PER_S = 299_792_458_000.0
-
-
-def multipath_response_mm(gap_mm: ArrayLike, profile: tof.ToFProfile | None = None) -> F64:
-    """``G(t) = sum_f w_f s_f sin(t / s_f)``: fused distance error per unit strength, mm (first order)."""
-    prof = tof.KINECT_V2_TOF if profile is None else profile
-    t = np.asarray(gap_mm, dtype=np.float64)
-    out = np.zeros_like(t)
-    for f, w in zip(prof.freqs_hz, prof.weights, strict=True):
-        scale = _C_MM_PER_S / (4.0 * math.pi * f)
-        out += w * scale * np.sin(t / scale)
-    return out
-
-
-def multipath_error_mm(gap_mm: ArrayLike, strength: ArrayLike, profile: tof.ToFProfile | None = None) -> F64:
-    """Exact fused distance error ``eps(t; r)`` of a second return (module docstring), mm."""
-    prof = tof.KINECT_V2_TOF if profile is None else profile
-    t = np.asarray(gap_mm, dtype=np.float64)
-    r = np.asarray(strength, dtype=np.float64)
-    out = np.zeros(np.broadcast_shapes(t.shape, r.shape))
-    for f, w in zip(prof.freqs_hz, prof.weights, strict=True):
-        scale = _C_MM_PER_S / (4.0 * math.pi * f)
-        out += w * scale * np.arctan2(r * np.sin(t / scale), 1.0 + r * np.cos(t / scale))
-    return out
-
 
 def truncated_normal_moments(mean: float, sigma: float) -> tuple[float, float]:
     """Mean and standard deviation of ``N(mean, sigma^2)`` truncated to ``[0, inf)``.
@@ -321,6 +297,14 @@ def _misfit_var(res: F64, var: F64, ok: Mask, sigma_px: float) -> float:
     return excess if excess > 2.0 * float(np.mean(noise_smooth[inside])) * math.sqrt(2.0 / n_eff) else 0.0
 
 
+def fit_pixels(m: F64, var: F64, ok: Mask, clip_sigma: float = 4.0) -> Mask:
+    """``ok`` less the outliers of ``m`` (rims, specular rings): beyond ``clip_sigma`` robust sigmas of own noise."""
+    if not ok.any():
+        return ok
+    z = (m - np.median(m[ok])) / np.sqrt(np.where(ok, var, 1.0))
+    return ok & (np.abs(z - np.median(z[ok])) <= clip_sigma * 1.4826 * float(np.median(np.abs(z[ok]))) + 1e-9)
+
+
 def _gap_everywhere(t1: F64, known: Mask, where: Mask, xy: tuple[F64, F64]) -> F64:
     """``t_1`` where it is known, a plane in ``(x_u, y_u)`` fitted to it elsewhere on ``where``."""
     out = np.where(known, t1, np.nan)
@@ -390,9 +374,7 @@ def estimate_multipath(
     if ok.sum() < min_px:
         return None
     dg = multipath_response_mm(t1 + sep) - multipath_response_mm(t1)
-    # Outliers (rims, specular rings) clipped about the median in units of each pixel's own noise.
-    z = (m - np.median(m[ok])) / np.sqrt(np.where(ok, var, 1.0))
-    keep = ok & (np.abs(z - np.median(z[ok])) <= clip_sigma * 1.4826 * float(np.median(np.abs(z[ok]))) + 1e-9)
+    keep = fit_pixels(m, var, ok, clip_sigma)
     # Below 1 mm of dG per unit strength the positions cannot tell a 1 % return from the noise.
     if keep.sum() < min_px or float(np.sqrt(np.mean(dg[keep] ** 2))) < 1.0:
         return None
@@ -447,6 +429,12 @@ def correct_multipath(
 ) -> tuple[Reconstruction, LightPaths, LightPaths]:
     """Fit the board-glass multipath, correct both sets of light paths and solve again; the gap refined once.
 
+    Where the position is not determined the gap is profiled over the
+    position mode instead (:mod:`glassgauge.reconstruct.multipath_profile`):
+    the correction is the best fit's position-1 error, the budget gets the
+    largest departure from it over 1.96 (the whole range in the 95 % interval) and
+    ``report.multipath_model`` is ``"profile"``.
+
     The gap ``t_1`` comes from the reconstruction, which the uncorrected error
     biases: the fit is repeated with the corrected reconstruction and solved
     again when its correction moved by more than a fifth of its own
@@ -474,6 +462,8 @@ def correct_multipath(
         The final solve and the corrected ``unfilled`` and ``paths``.
     """
     inputs = (np.isfinite(np.asarray(unfilled.path_mm)), position_difference(capture, paths))
+    if not bool(rec.position_determined):
+        return _correct_by_profile(solve, capture, rec, (unfilled, paths), report, params, inputs)
     mp = _fit_into_report(capture, paths, rec, report, params, inputs)
     if mp is None or not np.any(mp.correction_mm):
         return rec, unfilled, paths
@@ -510,3 +500,41 @@ def _fit_into_report(
     report.residual_path_mm["multipath"] = mp.residual_mm
     report.applied["multipath"] = bool(np.any(mp.correction_mm))
     return mp
+
+
+def _correct_by_profile(
+    solve: Callable[[LightPaths], Reconstruction],
+    capture: CaptureSet,
+    rec: Reconstruction,
+    both: tuple[LightPaths, LightPaths],
+    report: CorrectionReport,
+    params: CorrectionParams,
+    inputs: tuple[Mask, tuple[F64, F64]],
+) -> tuple[Reconstruction, LightPaths, LightPaths]:
+    """The profile over the position mode, written to the report and (``params.multipath``) corrected and solved."""
+    unfilled, paths = both
+    m, var = inputs[1]
+    valid = np.asarray(rec.valid, bool)
+    ok = valid & inputs[0] & np.isfinite(m) & np.isfinite(var) & (var > 0)
+    offset = drift_offset_sigma_mm(capture, report)
+    prof = profile_gap(paths, rec, inputs[1], fit_pixels(m, var, ok), offset_sigma_mm=offset)
+    if prof is None:
+        report.notes.append("multipath not fitted (position not determined and too few pixels for its profile)")
+        return rec, unfilled, paths
+    lo, hi = prof.strength_range
+    report.multipath_strength = 0.5 * (lo + hi)
+    report.multipath_strength_sigma = 0.5 * (hi - lo) / 1.96
+    report.multipath_model = "profile"
+    report.notes.append(
+        f"multipath with the position not determined: the data allow a mean gap of {prof.gap_range_mm[0]:.0f}-"
+        f"{prof.gap_range_mm[1]:.0f} mm and r = {lo:.4f}-{hi:.4f} (r_max {prof.max_strength:.3f}); the position-1 "
+        f"path error is corrected by the best fit's, +-{prof.bound_mm:.2f} mm (RMS) the 95 % bound of the rest"
+    )
+    if not params.multipath:
+        worst = (np.abs(prof.correction_mm) + prof.deviation_mm)[valid]
+        report.residual_path_mm["multipath"] = float(np.sqrt(np.mean(worst**2))) / 1.96 if worst.size else 0.0
+        return rec, unfilled, paths
+    report.residual_path_mm["multipath"] = prof.bound_mm / 1.96
+    report.applied["multipath"] = True
+    fixed = replace(paths, path_mm=np.asarray(paths.path_mm) - prof.correction_mm)
+    return solve(fixed), replace(unfilled, path_mm=np.asarray(unfilled.path_mm) - prof.correction_mm), fixed
