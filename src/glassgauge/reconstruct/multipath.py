@@ -60,6 +60,7 @@ __all__ = [
     "correct_multipath",
     "estimate_multipath",
     "fit_pixels",
+    "gap_sensitivity",
     "multipath_error_mm",
     "multipath_response_mm",
     "position_difference",
@@ -305,6 +306,22 @@ def fit_pixels(m: F64, var: F64, ok: Mask, clip_sigma: float = 4.0) -> Mask:
     return ok & (np.abs(z - np.median(z[ok])) <= clip_sigma * 1.4826 * float(np.median(np.abs(z[ok]))) + 1e-9)
 
 
+def gap_sensitivity(t1: F64, sep: F64, m: F64, var: F64, step_mm: float = 1.0) -> float:
+    """``d mean(eps(t_1; r(t_1))) / d t_1`` with ``r`` refitted to ``m`` at every gap: path mm per mm of gap.
+
+    To first order ``r = sum w dG m / sum w dG^2`` (``dG = G(t_1 + sep) - G(t_1)``)
+    and ``eps = r G(t_1)``, so a common gap error ``dt`` moves the predicted
+    error by ``eps (G'/G - dG'/dG) dt``; evaluated by a central difference.
+    """
+    w = 1.0 / var
+    ends = []
+    for dt in (-step_mm, step_mm):
+        x = multipath_response_mm(t1 + dt + sep) - multipath_response_mm(t1 + dt)
+        r = float(np.sum(w * x * m) / max(float(np.sum(w * x * x)), 1e-300))
+        ends.append(r * float(np.mean(multipath_response_mm(t1 + dt))))
+    return (ends[1] - ends[0]) / (2.0 * step_mm)
+
+
 def _gap_everywhere(t1: F64, known: Mask, where: Mask, xy: tuple[F64, F64]) -> F64:
     """``t_1`` where it is known, a plane in ``(x_u, y_u)`` fitted to it elsewhere on ``where``."""
     out = np.where(known, t1, np.nan)
@@ -324,6 +341,7 @@ def estimate_multipath(
     measured: Mask | None = None,
     difference: tuple[F64, F64] | None = None,
     offset_sigma_mm: float = 0.0,
+    gap_sigma_mm: float = 0.0,
     min_px: int = 200,
     clip_sigma: float = 4.0,
     misfit_sigma_px: float = 4.0,
@@ -346,6 +364,10 @@ def estimate_multipath(
     offset_sigma_mm : float
         Standard uncertainty of a common offset between the two positions'
         object paths left by the drift correction, mm (enters ``u(r)``).
+    gap_sigma_mm : float
+        Standard uncertainty of a common error of ``t_1`` (the position's,
+        e.g. a distance cue's), mm; enters the residual through
+        ``d eps(t_1; r(t_1)) / d t_1`` (:func:`gap_sensitivity`).
     min_px : int
         Fewest usable pixels.
     clip_sigma : float
@@ -395,7 +417,9 @@ def estimate_multipath(
     # strength, carried to the position-1 path by G(t1) / dG; where none is, half its variance (one position's).
     lever = g_typ / max(float(np.sqrt(np.mean(dg[keep] ** 2))), 1e-9)
     misfit = math.sqrt(_misfit_var(res, sub[3], keep, misfit_sigma_px)) * (lever if strength > 0 else math.sqrt(0.5))
-    residual = math.hypot(strength_sigma * g_typ, misfit)
+    # A common error of the gap moves the strength the fit finds and the error it predicts (applied fits only).
+    gap = abs(gap_sensitivity(sub[0], sub[1], sub[2], sub[3])) * gap_sigma_mm if strength > 0 else 0.0
+    residual = math.hypot(math.hypot(strength_sigma * g_typ, misfit), gap)
     uncorrected = math.hypot(math.hypot(strength, strength_sigma) * g_typ, misfit)
     field = np.full(m.shape, strength)
     if model == "linear" and strength > 0:
@@ -485,7 +509,10 @@ def _fit_into_report(
 ) -> MultipathEstimate | None:
     """:func:`estimate_multipath` with what it found written to the report; None where nothing is to be applied."""
     offset = drift_offset_sigma_mm(capture, report)
-    mp = estimate_multipath(capture, paths, rec, measured=inputs[0], difference=inputs[1], offset_sigma_mm=offset)
+    gap_sigma = float(rec.position_std_mm) if math.isfinite(float(rec.position_std_mm)) else 0.0
+    mp = estimate_multipath(
+        capture, paths, rec, measured=inputs[0], difference=inputs[1], offset_sigma_mm=offset, gap_sigma_mm=gap_sigma
+    )
     if mp is None:
         if not any(note.startswith("multipath not fitted") for note in report.notes):
             report.notes.append("multipath not fitted (position not determined or too few pixels)")
