@@ -13,17 +13,19 @@ from scipy import stats
 from glassgauge import tof
 from glassgauge.camera import Intrinsics
 from glassgauge.capture import CaptureSet
-from glassgauge.metrics import thickness_error_stats
+from glassgauge.metrics import coverage, thickness_error_stats
 from glassgauge.patterns.spec import BoardPatternSpec
 from glassgauge.pipeline import MeasureParams, measure
 from glassgauge.reconstruct.corrections import CorrectionParams
 from glassgauge.reconstruct.depth import depth_stack_to_path, prepare_depth
 from glassgauge.reconstruct.multipath import (
     constrained_strength,
+    gap_sensitivity,
     multipath_error_mm,
     multipath_response_mm,
     truncated_normal_moments,
 )
+from glassgauge.reconstruct.multipath_profile import GapGeometry, _gaps, diffuse_reflectance, profile_gap
 from glassgauge.reconstruct.recordings import RecordingPaths
 from glassgauge.simulate import SensorSpec, builtin_scene, simulate_capture
 
@@ -160,3 +162,96 @@ def test_no_correction_invented_on_an_ideal_capture():
     assert r <= 3.0 * u
     # What it applied moves the thickness by less than the uncertainty it states for it.
     assert abs(on["bias_mm"] - off["bias_mm"]) <= 1.96 * budget["multipath"] + 1e-6
+
+
+# ----------------------------------------------------------------------------- position not determined: the profile
+def _plate_geometry(tilt: float = 0.05) -> GapGeometry:
+    """Pinhole rays, boards at z = 1000 and 1150 mm, a tilted 30 mm slab whose front is near z = 600 mm."""
+    v, u = np.mgrid[0:40, 0:50].astype(np.float64)
+    rays = np.stack([(u - 24.5) / 100.0, (v - 19.5) / 100.0, np.ones_like(u)], axis=-1)
+    rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
+    # Front plane z = 600 + tilt x along each ray: s = 600 / (V_z - tilt V_x).
+    front = (600.0 / (rays[..., 2] - tilt * rays[..., 0]))[..., None] * rays
+    back = front + 30.0 * rays
+    b1 = back + ((1000.0 - back[..., 2]) / rays[..., 2])[..., None] * rays
+    bk = back + ((1150.0 - back[..., 2]) / rays[..., 2])[..., None] * rays
+    return GapGeometry(rays, b1, bk, front, back, np.ones(rays.shape[:2], dtype=bool))
+
+
+@pytest.mark.parametrize("true_r", [0.0, 0.01])
+def test_profile_range_holds_the_true_error_for_an_unknown_position(true_r: float):
+    geo = _plate_geometry()
+    t1 = np.linalg.norm(geo.board1_mm - geo.back_mm, axis=-1)
+    sep = np.linalg.norm(geo.board_last_mm - geo.board1_mm, axis=-1)
+    rng = np.random.default_rng(4)
+    m = multipath_error_mm(t1 + sep, true_r) - multipath_error_mm(t1, true_r) + rng.normal(0.0, 0.3, t1.shape)
+    var = np.full(t1.shape, 0.09)
+    # The solver knows the slab's shape, not its place: the front handed over sits 150 mm nearer the camera.
+    shifted = replace(geo, front_mm=geo.front_mm * 0.75, back_mm=geo.front_mm * 0.75 + 30.0 * geo.rays)
+    prof = profile_gap(shifted, (m, var), geo.valid, diffuse_reflectance(1.5))
+    assert prof is not None and prof.n_px == t1.size
+    truth = multipath_error_mm(t1, true_r)
+    assert np.all(np.abs(truth - prof.correction_mm) <= prof.deviation_mm + 1e-9)
+    assert prof.strength_range[0] <= true_r <= prof.strength_range[1]
+    assert prof.gap_range_mm[0] <= float(np.mean(t1)) <= prof.gap_range_mm[1]
+    # No return fits every position (r = 0); a return rules out the gaps where dG has the wrong sign.
+    assert (prof.n_accepted == prof.n_positions) if true_r == 0 else (prof.n_accepted < prof.n_positions)
+
+
+def test_profile_position_mode_keeps_the_in_glass_segment():
+    geo = _plate_geometry(tilt=0.0)
+    t1 = np.linalg.norm(geo.board1_mm - geo.back_mm, axis=-1)
+    gaps, feasible = _gaps(geo, np.array([1.0, 0.9]))
+    np.testing.assert_allclose(gaps[0], t1, atol=1e-9)
+    # Scaling the front by 0.9 moves the back towards the camera by a tenth of the front range, along the ray.
+    np.testing.assert_allclose(gaps[1], t1 + 0.1 * np.linalg.norm(geo.front_mm, axis=-1), atol=1e-9)
+    assert feasible.all()
+
+
+def test_diffuse_reflectance_limits():
+    # The hemispherical reflectance of glass against air (n = 1.5: 0.092) and none without an index step.
+    assert diffuse_reflectance(1.5) == pytest.approx(0.0918, abs=5e-4)
+    assert diffuse_reflectance(1.0) == pytest.approx(0.0, abs=1e-12)
+    assert diffuse_reflectance(1.7) > diffuse_reflectance(1.5)
+
+
+def test_no_mount_multipath_is_covered_or_not_determined():
+    # Without a mount the gap is unknown: the 1 % return must not leave a confident wrong thickness.
+    base = builtin_scene("plate30_nomount")
+    scene = replace(
+        base,
+        sensor=SensorSpec(intrinsics=SMALL_CAMERA, supersample=1, lens_blur_sigma_px=0.5),
+        board=BoardPatternSpec(bits_x=6, bits_y=6, phase_steps=4),
+        n_frames=5,
+        noise=replace(base.noise, multipath_gain=0.3),
+    )
+    cap = simulate_capture(scene, seed=6)
+    m = measure(cap, MeasureParams())
+    truth = cap.ground_truth
+    assert truth is not None
+    region = np.asarray(truth.masks["object"], bool) & m.valid
+    cov = coverage(m.thickness_mm, truth.thickness_mm, m.uncertainty_mm, 0.95, mask=region)
+    assert m.sensor_corrections["multipath_model"] == "profile"
+    assert cov >= 0.93 or not m.thickness_determined
+    if not m.thickness_determined:
+        assert "multipath" in m.not_determined_reason
+    err = np.abs(m.thickness_mm - truth.thickness_mm)[region]
+    assert float(np.median(err)) <= 1.96 * float(np.median(m.uncertainty_mm[region]))
+
+
+def test_gap_sensitivity_is_the_derivative_of_the_refitted_error():
+    # First order: eps_1 = mean(m) G(t) / dG(t); its derivative from G' = sum w cos(t / s_f).
+    prof = tof.KINECT_V2_TOF
+    scales = [C_MM_PER_S / (4 * math.pi * f) for f in prof.freqs_hz]
+
+    def g_prime(t: float) -> float:
+        return sum(w * math.cos(t / s) for w, s in zip(prof.weights, scales, strict=True))
+
+    t1, sep, r = 171.0, 151.0, 0.01
+    g1 = float(multipath_response_mm(np.array(t1)))
+    dg = float(multipath_response_mm(np.array(t1 + sep))) - g1
+    dg_prime = g_prime(t1 + sep) - g_prime(t1)
+    expected = r * dg * (g_prime(t1) * dg - g1 * dg_prime) / dg**2
+    n = np.full(50, t1)
+    got = gap_sensitivity(n, np.full(50, sep), np.full(50, r * dg), np.full(50, 0.5), step_mm=0.01)
+    assert got == pytest.approx(expected, rel=1e-4)

@@ -23,9 +23,11 @@ Terms (thickness mm, median over the measured pixels):
 - ``multipath``: after the board-glass multipath fit
   (:mod:`glassgauge.reconstruct.multipath`), the strength's standard
   uncertainty times the RMS of ``G(t_1)`` and the fit's misfit beyond the
-  noise (from its residuals); without a correction the fitted error itself;
-  without a fit (position not determined) the disagreement of the excess
-  path between the board positions;
+  noise (from its residuals) and the gap's own uncertainty; without a
+  correction the fitted error itself; with the position not determined the
+  range left by the profile over the gap
+  (:mod:`glassgauge.reconstruct.multipath_profile`), or, where not even that
+  was fitted, the disagreement of the excess path between the board positions;
 - ``wiggle_uncalibrated``: a stated prior on the wiggling slope when no depth
   curve was applied (``c_E * slope * E``), 0 without one.
 

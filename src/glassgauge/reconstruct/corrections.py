@@ -169,7 +169,9 @@ class CorrectionReport:
     multipath_strength_sigma : float
         Its standard uncertainty.
     multipath_model : str
-        The strength field the fit chose (``constant`` or ``linear``; "" if not fitted).
+        The strength field the fit chose (``constant`` or ``linear``; ``profile``
+        where the position was not determined and the gap was profiled; "" if
+        not fitted).
     reference_residual_mm : dict
         Per position, RMS of the reference's smoothed departure from its board plane, mm.
     stage_sigma_mm : float

@@ -31,7 +31,10 @@ recordings (the drift fits' standard errors) is indistinguishable from ``r``:
 its standard uncertainty enters ``u(r)``. A second return only lengthens a
 path, so ``r >= 0``; a fit below three standard errors is not applied (the
 data say ``r = 0 +- u(r)``), one above is, with the standard deviation of its
-posterior truncated to ``r >= 0`` (:func:`constrained_strength`).
+posterior truncated to ``r >= 0`` (:func:`constrained_strength`). A common
+error of ``t_1`` (the position's standard uncertainty) enters through
+:func:`gap_sensitivity`. Where the position is not determined the gap is
+profiled over the position mode instead (:mod:`.multipath_profile`).
 """
 
 from __future__ import annotations
@@ -50,7 +53,7 @@ from glassgauge.patterns.board import fit_plane_robust
 from glassgauge.reconstruct.corrections import CorrectionParams, CorrectionReport, drift_offset_sigma_mm
 from glassgauge.reconstruct.depth import depth_stack_to_path
 from glassgauge.reconstruct.multipath_model import multipath_error_mm, multipath_response_mm
-from glassgauge.reconstruct.multipath_profile import profile_gap
+from glassgauge.reconstruct.multipath_profile import GapGeometry, diffuse_reflectance, profile_gap
 from glassgauge.reconstruct.paths import LightPaths
 from glassgauge.reconstruct.result import Reconstruction
 
@@ -418,8 +421,8 @@ def estimate_multipath(
     lever = g_typ / max(float(np.sqrt(np.mean(dg[keep] ** 2))), 1e-9)
     misfit = math.sqrt(_misfit_var(res, sub[3], keep, misfit_sigma_px)) * (lever if strength > 0 else math.sqrt(0.5))
     # A common error of the gap moves the strength the fit finds and the error it predicts (applied fits only).
-    gap = abs(gap_sensitivity(sub[0], sub[1], sub[2], sub[3])) * gap_sigma_mm if strength > 0 else 0.0
-    residual = math.hypot(math.hypot(strength_sigma * g_typ, misfit), gap)
+    gap_term = abs(gap_sensitivity(sub[0], sub[1], sub[2], sub[3])) * gap_sigma_mm if strength > 0 else 0.0
+    residual = math.hypot(math.hypot(strength_sigma * g_typ, misfit), gap_term)
     uncorrected = math.hypot(math.hypot(strength, strength_sigma) * g_typ, misfit)
     field = np.full(m.shape, strength)
     if model == "linear" and strength > 0:
@@ -544,7 +547,8 @@ def _correct_by_profile(
     valid = np.asarray(rec.valid, bool)
     ok = valid & inputs[0] & np.isfinite(m) & np.isfinite(var) & (var > 0)
     offset = drift_offset_sigma_mm(capture, report)
-    prof = profile_gap(paths, rec, inputs[1], fit_pixels(m, var, ok), offset_sigma_mm=offset)
+    geo, r_max = GapGeometry.from_solution(paths, rec), diffuse_reflectance(float(rec.n))
+    prof = profile_gap(geo, inputs[1], fit_pixels(m, var, ok), r_max, offset_sigma_mm=offset)
     if prof is None:
         report.notes.append("multipath not fitted (position not determined and too few pixels for its profile)")
         return rec, unfilled, paths

@@ -40,7 +40,7 @@ from glassgauge.reconstruct.multipath_model import multipath_error_mm, multipath
 from glassgauge.reconstruct.paths import LightPaths
 from glassgauge.reconstruct.result import Reconstruction
 
-__all__ = ["PositionProfile", "diffuse_reflectance", "profile_gap"]
+__all__ = ["GapGeometry", "PositionProfile", "diffuse_reflectance", "profile_gap"]
 
 F64 = NDArray[np.float64]
 Mask = NDArray[np.bool_]
@@ -100,19 +100,49 @@ class PositionProfile:
     n_positions: int
 
 
-def _gaps(paths: LightPaths, rec: Reconstruction, scales: F64) -> tuple[F64, Mask]:
+@dataclass(frozen=True, eq=False)
+class GapGeometry:
+    """What the gap ``t_1`` follows from, per pixel, shapes (H, W, 3) and (H, W).
+
+    Attributes
+    ----------
+    rays : ndarray
+        Unit camera rays ``V1``.
+    board1_mm, board_last_mm : ndarray
+        Board points ``B_1`` and ``B_K`` seen through the object, mm.
+    front_mm, back_mm : ndarray
+        The reconstruction's ``A_1`` and ``A_2`` (window averages), mm.
+    valid : ndarray of bool
+        Pixels of the reconstruction.
+    """
+
+    rays: F64
+    board1_mm: F64
+    board_last_mm: F64
+    front_mm: F64
+    back_mm: F64
+    valid: Mask
+
+    @classmethod
+    def from_solution(cls, paths: LightPaths, rec: Reconstruction) -> GapGeometry:
+        """The geometry of a light-path set and its reconstruction."""
+        return cls(
+            np.asarray(paths.rays), np.asarray(paths.board1_mm), np.asarray(paths.board_mm)[-1],
+            np.asarray(rec.front_mm), np.asarray(rec.back_mm), np.asarray(rec.valid, dtype=bool),
+        )
+
+
+def _gaps(geo: GapGeometry, scales: F64) -> tuple[F64, Mask]:
     """``t_1 = |B_1 - A_2(k)|``, ``A_2(k) = k A_1 + (A_2 - A_1)``, per scale ``k`` (shape (K, H, W)), and feasibility.
 
     The reconstruction's surfaces are the solver's window averages: a gap from
     each pixel's own path would carry that path's noise, which ``m`` shares.
     """
-    b1 = np.asarray(paths.board1_mm)
-    a1 = np.asarray(rec.front_mm)
-    segment = np.asarray(rec.back_mm) - a1
+    segment = geo.back_mm - geo.front_mm
     out, feas = [], []
     for k in scales:
-        to_board = b1 - (k * a1 + segment)
-        ok = np.einsum("...i,...i->...", to_board, np.asarray(paths.rays)) > 0
+        to_board = geo.board1_mm - (k * geo.front_mm + segment)
+        ok = np.einsum("...i,...i->...", to_board, geo.rays) > 0
         t = np.linalg.norm(to_board, axis=-1)
         out.append(np.where(ok, t, np.nan))
         feas.append(ok & np.isfinite(t))
@@ -155,13 +185,12 @@ def _jackknife_ratio(t1: F64, sep: F64, m: F64, w: F64, rows: NDArray[np.intp], 
 
 
 def profile_gap(
-    paths: LightPaths,
-    rec: Reconstruction,
+    geo: GapGeometry,
     difference: tuple[F64, F64],
     fit_px: Mask,
+    max_strength: float,
     *,
     offset_sigma_mm: float = 0.0,
-    max_strength: float | None = None,
     n_scales: int = 120,
     min_px: int = 200,
 ) -> PositionProfile | None:
@@ -169,18 +198,16 @@ def profile_gap(
 
     Parameters
     ----------
-    paths : LightPaths
-        The light paths the reconstruction used.
-    rec : Reconstruction
-        Its result (``front_mm``, ``valid``, ``n``, ``n_group``, the exit mode).
+    geo : GapGeometry
+        Rays, board points and the reconstruction's surfaces.
     difference : (ndarray, ndarray)
         ``m`` and its noise variance (:func:`glassgauge.reconstruct.multipath.position_difference`).
     fit_px : ndarray of bool, shape (H, W)
         Pixels of the fit (measured, outliers left out).
+    max_strength : float
+        ``r_max`` (:func:`diffuse_reflectance` of the glass's index).
     offset_sigma_mm : float
         Standard uncertainty of a common offset between the two positions' object paths, mm.
-    max_strength : float, optional
-        ``r_max``; default :func:`diffuse_reflectance` of ``rec.n``.
     n_scales : int
         Scales ``k`` of the front ranges tried between camera and board.
     min_px : int
@@ -192,16 +219,15 @@ def profile_gap(
         None where fewer than ``min_px`` pixels or no scale are usable.
     """
     m, var = difference
-    b1 = np.asarray(paths.board1_mm)
-    sep = np.linalg.norm(np.asarray(paths.board_mm)[-1] - b1, axis=-1)
-    s0 = np.linalg.norm(np.asarray(rec.front_mm), axis=-1)
-    fit = fit_px & np.isfinite(s0) & np.isfinite(sep) & (s0 > 0)
+    sep = np.linalg.norm(geo.board_last_mm - geo.board1_mm, axis=-1)
+    s0 = np.linalg.norm(geo.front_mm, axis=-1)
+    fit = fit_px & geo.valid & np.isfinite(s0) & np.isfinite(sep) & (s0 > 0) & np.isfinite(m) & (var > 0)
     if fit.sum() < min_px:
         return None
-    r_max = diffuse_reflectance(float(rec.n)) if max_strength is None else float(max_strength)
-    board = float(np.median(np.einsum("...i,...i->...", b1, np.asarray(paths.rays))[fit]))
+    r_max = float(max_strength)
+    board = float(np.median(np.einsum("...i,...i->...", geo.board1_mm, geo.rays)[fit]))
     scales = np.linspace(0.01, 0.999, n_scales) * board / float(np.mean(s0[fit]))
-    gaps, feas = _gaps(paths, rec, scales)
+    gaps, feas = _gaps(geo, scales)
     # Physically possible: the front ahead of the camera and the back before the board for 90 % of the pixels.
     possible = feas[:, fit].mean(axis=1) >= 0.9
     px = fit & feas[possible].all(axis=0) if possible.any() else fit & False
@@ -216,12 +242,11 @@ def profile_gap(
     scale = max(birge, _jackknife_ratio(gaps[i_best][px], sep[px], m[px], w, rows, cols, px.shape))
     mean_dg = [float(np.mean(multipath_response_mm(g[px] + sep[px]) - multipath_response_mm(g[px])))
                for g in gaps[possible]]
-    return _accepted_range(gaps[possible], px, fits, scale, np.asarray(mean_dg), r_max, offset_sigma_mm, rec)
+    return _accepted_range(gaps[possible], px, fits, scale, np.asarray(mean_dg), r_max, offset_sigma_mm, geo.valid)
 
 
 def _accepted_range(
-    gaps: F64, px: Mask, fits: F64, scale: float, mean_dg: F64, r_max: float, offset_sigma_mm: float,
-    rec: Reconstruction,
+    gaps: F64, px: Mask, fits: F64, scale: float, mean_dg: F64, r_max: float, offset_sigma_mm: float, valid: Mask,
 ) -> PositionProfile | None:
     """Per-pixel range of ``eps(t_1; r)`` over the accepted ``(k, r)`` (module docstring)."""
     r_hat, info, chi2 = fits.T
@@ -232,7 +257,6 @@ def _accepted_range(
     accepted = delta <= _Q95
     half = np.sqrt((r_b - r_hat) ** 2 + np.clip(_Q95 - delta, 0.0, None) * var_r)
     r_lo, r_hi = np.clip(r_hat - half, 0.0, r_max), np.clip(r_hat + half, 0.0, r_max)
-    valid = np.asarray(rec.valid, bool)
     lo = np.full(px.shape, np.inf)
     hi = np.full(px.shape, -np.inf)
     for i in np.flatnonzero(accepted):
