@@ -13,6 +13,7 @@ from scipy import stats
 from glassgauge import tof
 from glassgauge.camera import Intrinsics
 from glassgauge.capture import CaptureSet
+from glassgauge.errors import GlassgaugeError
 from glassgauge.metrics import coverage, thickness_error_stats
 from glassgauge.patterns.spec import BoardPatternSpec
 from glassgauge.pipeline import MeasureParams, measure
@@ -255,3 +256,20 @@ def test_gap_sensitivity_is_the_derivative_of_the_refitted_error():
     n = np.full(50, t1)
     got = gap_sensitivity(n, np.full(50, sep), np.full(50, r * dg), np.full(50, 0.5), step_mm=0.01)
     assert got == pytest.approx(expected, rel=1e-4)
+
+
+def test_stated_strength_ceiling_is_validated_and_narrows_the_profile():
+    with pytest.raises(GlassgaugeError, match="multipath_max_strength"):
+        CorrectionParams(multipath_max_strength=1.5)
+    # An untilted slab: the gap is the same at every pixel, so only the ceiling bounds r.
+    geo = _plate_geometry(tilt=0.0)
+    t1 = np.linalg.norm(geo.board1_mm - geo.back_mm, axis=-1)
+    sep = np.linalg.norm(geo.board_last_mm - geo.board1_mm, axis=-1)
+    noise = np.random.default_rng(4).normal(0.0, 0.3, t1.shape)
+    m = multipath_error_mm(t1 + sep, 0.01) - multipath_error_mm(t1, 0.01) + noise
+    var = np.full(t1.shape, 0.09)
+    wide = profile_gap(geo, (m, var), geo.valid, diffuse_reflectance(1.5))
+    narrow = profile_gap(geo, (m, var), geo.valid, 0.012)
+    assert wide is not None and narrow is not None
+    assert wide.strength_range[1] > 0.012 >= narrow.strength_range[1] and narrow.bound_mm < wide.bound_mm
+    assert np.all(np.abs(multipath_error_mm(t1, 0.01) - narrow.correction_mm) <= narrow.deviation_mm + 1e-9)

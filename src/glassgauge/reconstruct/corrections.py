@@ -105,6 +105,11 @@ class CorrectionParams:
         Direct board pixels: white IR ratio object/reference within ``1 +- tol``.
     min_direct_px : int
         Fewest direct board pixels for the drift plane.
+    multipath_max_strength : float or None
+        Ceiling of the board-glass return's strength where the object's
+        position is not determined (``reconstruct.multipath_profile``); None:
+        the glass's hemispherical reflectance (about 0.09). A retroreflective
+        board or a measured bound justifies less.
     """
 
     drift: bool = True
@@ -119,6 +124,7 @@ class CorrectionParams:
     wiggle_slope_prior: float = 0.0
     ir_ratio_tol: float = 0.04
     min_direct_px: int = 200
+    multipath_max_strength: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("drift", "stage", "amplitude", "multipath", "reference_residual", "use_capture_curve"):
@@ -137,6 +143,11 @@ class CorrectionParams:
         if isinstance(self.min_direct_px, bool) or not isinstance(self.min_direct_px, int) or self.min_direct_px < 10:
             raise GlassgaugeError(
                 f"CorrectionParams.min_direct_px: expected an integer >= 10, got {self.min_direct_px!r}"
+            )
+        cap = self.multipath_max_strength
+        if cap is not None and (isinstance(cap, bool) or not isinstance(cap, int | float) or not 0 < cap < 1):
+            raise GlassgaugeError(
+                f"CorrectionParams.multipath_max_strength: expected None or a value in (0, 1), got {cap!r}"
             )
 
 

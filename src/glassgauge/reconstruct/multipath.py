@@ -547,7 +547,9 @@ def _correct_by_profile(
     valid = np.asarray(rec.valid, bool)
     ok = valid & inputs[0] & np.isfinite(m) & np.isfinite(var) & (var > 0)
     offset = drift_offset_sigma_mm(capture, report)
-    geo, r_max = GapGeometry.from_solution(paths, rec), diffuse_reflectance(float(rec.n))
+    cap = params.multipath_max_strength
+    r_max = diffuse_reflectance(float(rec.n)) if cap is None else float(cap)
+    geo = GapGeometry.from_solution(paths, rec)
     prof = profile_gap(geo, inputs[1], fit_pixels(m, var, ok), r_max, offset_sigma_mm=offset)
     if prof is None:
         report.notes.append("multipath not fitted (position not determined and too few pixels for its profile)")
