@@ -28,13 +28,14 @@ reflectance and the board's albedo vary slowly over the object); the linear
 one is kept only when it lowers the BIC. Since ``G(t_K) - G(t_1)`` is almost
 the same at every pixel, a residual offset between the two positions' object
 recordings (the drift fits' standard errors) is indistinguishable from ``r``:
-its standard uncertainty enters ``u(r)``. A second return only lengthens a
+its standard uncertainty enters ``u(r)``, and so does that of the smoothed
+references' noise averaged over the object (:func:`reference_mean_sigma_mm`),
+which is common to the pixels as well. A second return only lengthens a
 path, so ``r >= 0``; a fit below three standard errors is not applied (the
 data say ``r = 0 +- u(r)``), one above is, with the standard deviation of its
 posterior truncated to ``r >= 0`` (:func:`constrained_strength`). A common
-error of ``t_1`` (the position's standard uncertainty) enters through
-:func:`gap_sensitivity`. Where the position is not determined the gap is
-profiled over the position mode instead (:mod:`.multipath_profile`).
+error of ``t_1`` enters through :func:`gap_sensitivity`; without a determined
+position the gap is profiled instead (:mod:`.multipath_profile`).
 """
 
 from __future__ import annotations
@@ -67,6 +68,7 @@ __all__ = [
     "multipath_error_mm",
     "multipath_response_mm",
     "position_difference",
+    "reference_mean_sigma_mm",
     "truncated_normal_moments",
 ]
 
@@ -173,6 +175,26 @@ def _smooth_reference(ref_mm: F64, rays: F64, sigma_px: float = 4.0) -> F64:
     den = ndimage.gaussian_filter(ok.astype(np.float64), sigma_px, mode="nearest")
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(ok & (den > 1e-3), plane + num / den, np.nan)
+
+
+def reference_mean_sigma_mm(capture: CaptureSet, region: Mask, sigma_px: float = 4.0) -> float:
+    """Standard uncertainty of the mean over ``region`` of ``E_K - E_1`` from the smoothed references' noise, mm.
+
+    The smoothed departure is ``sum_j K_ij n_j / den_i``; its mean over the
+    region ``sum_j c_j n_j`` with ``c = K * (1_region / den) / N`` has the
+    variance ``sum_j c_j^2 sigma_j^2`` (``sigma_j`` the reference's frame
+    spread). The noise is common to the region, so neither the per-pixel
+    variance of ``m`` nor the tile jackknife holds it; the two positions add.
+    """
+    n, total = int(region.sum()), 0.0
+    for pos in (capture.positions[0], capture.positions[-1]):
+        path, sigma, _ = depth_stack_to_path(pos.reference.depth_mm, capture.sensor)
+        ok = np.isfinite(path) & np.isfinite(sigma)
+        den = ndimage.gaussian_filter(ok.astype(np.float64), sigma_px, mode="nearest")
+        inv = np.where(region & (den > 1e-3), 1.0 / np.where(den > 1e-3, den, 1.0), 0.0)
+        coef = ndimage.gaussian_filter(inv, sigma_px, mode="nearest") / max(n, 1)
+        total += float(np.sum((coef * np.where(ok, sigma, 0.0)) ** 2))
+    return math.sqrt(total)
 
 
 def _excess(obj: Condition, ref: Condition, capture: CaptureSet, rays: F64) -> tuple[F64, F64]:
@@ -366,7 +388,8 @@ def estimate_multipath(
         :func:`position_difference` of ``capture`` and ``paths``, when already computed.
     offset_sigma_mm : float
         Standard uncertainty of a common offset between the two positions'
-        object paths left by the drift correction, mm (enters ``u(r)``).
+        object paths left by the drift correction, mm (enters ``u(r)``, with
+        the smoothed references' noise, :func:`reference_mean_sigma_mm`).
     gap_sigma_mm : float
         Standard uncertainty of a common error of ``t_1`` (the position's,
         e.g. a distance cue's), mm; enters the residual through
@@ -410,8 +433,10 @@ def estimate_multipath(
     fitted = float(mean_basis @ coef)
     jackknife = _block_jackknife_var(sub, keep) if model == "constant" else 0.0
     sig_stat2 = max(float(mean_basis @ cov @ mean_basis), jackknife)
-    # A common offset between the positions' object paths looks like r times the mean of dG.
-    sig_off = offset_sigma_mm / max(abs(float(np.mean(dg[keep]))), 1e-9)
+    # A common offset between the positions' paths (drift fits, the references' smoothed noise) looks like
+    # r times the mean of dG.
+    offset = math.hypot(offset_sigma_mm, reference_mean_sigma_mm(capture, keep))
+    sig_off = offset / max(abs(float(np.mean(dg[keep]))), 1e-9)
     fitted_sigma = math.sqrt(sig_stat2 + sig_off**2)
     strength, strength_sigma = constrained_strength(fitted, fitted_sigma)
     g1 = multipath_response_mm(t1)
@@ -545,12 +570,12 @@ def _correct_by_profile(
     unfilled, paths = both
     m, var = inputs[1]
     valid = np.asarray(rec.valid, bool)
-    ok = valid & inputs[0] & np.isfinite(m) & np.isfinite(var) & (var > 0)
-    offset = drift_offset_sigma_mm(capture, report)
+    fit = fit_pixels(m, var, valid & inputs[0] & np.isfinite(m) & np.isfinite(var) & (var > 0))
+    offset = math.hypot(drift_offset_sigma_mm(capture, report), reference_mean_sigma_mm(capture, fit))
     cap = params.multipath_max_strength
     r_max = diffuse_reflectance(float(rec.n)) if cap is None else float(cap)
     geo = GapGeometry.from_solution(paths, rec)
-    prof = profile_gap(geo, inputs[1], fit_pixels(m, var, ok), r_max, offset_sigma_mm=offset)
+    prof = profile_gap(geo, inputs[1], fit, r_max, offset_sigma_mm=offset)
     if prof is None:
         report.notes.append("multipath not fitted (position not determined and too few pixels for its profile)")
         return rec, unfilled, paths
