@@ -12,8 +12,8 @@ the fused distance (weights ``w_f``) is off by::
               = r G(t) + O(r^2),   G(t) = sum_f w_f s_f sin(t / s_f)
 
 For a plate the excess path is the same at every board position, so
-``m = E_K - E_1 - |B_K - B_1| (1 - V1.V2)`` (the last term: a wedge's own
-geometric difference) measures ``eps(t_K) - eps(t_1)`` with
+``m = E_K - E_1 - |B_K - B_1| (1 - V2.n / V1.n)`` (``n`` the board normal;
+the last term: a wedge's own geometric difference) measures ``eps(t_K) - eps(t_1)`` with
 ``t_K = t_1 + |B_K - B_1|``. Where the reconstruction fixed the object's
 position, ``t_1 = |B_1 - A_2|`` is known and the strength follows by weighted
 least squares (weights: the inverse noise variance of ``m`` from the frame
@@ -49,10 +49,9 @@ from numpy.typing import NDArray
 from scipy import ndimage, special
 
 from glassgauge.camera import undistort_normalized
-from glassgauge.capture import CaptureSet, Condition
-from glassgauge.patterns.board import fit_plane_robust
+from glassgauge.capture import CaptureSet
 from glassgauge.reconstruct.corrections import CorrectionParams, CorrectionReport, drift_offset_sigma_mm
-from glassgauge.reconstruct.depth import depth_stack_to_path
+from glassgauge.reconstruct.multipath_data import fit_pixels, position_difference, reference_mean_sigma_mm
 from glassgauge.reconstruct.multipath_model import multipath_error_mm, multipath_response_mm
 from glassgauge.reconstruct.multipath_profile import GapGeometry, diffuse_reflectance, profile_gap
 from glassgauge.reconstruct.paths import LightPaths
@@ -162,73 +161,6 @@ class MultipathEstimate:
         return replace(paths, path_mm=np.asarray(paths.path_mm) - self.correction_mm)
 
 
-def _smooth_reference(ref_mm: F64, rays: F64, sigma_px: float = 4.0) -> F64:
-    """The reference path without its noise: its fitted board plane plus the smoothed departure from it."""
-    ok = np.isfinite(ref_mm)
-    if ok.sum() < 100:
-        return ref_mm
-    normal, d_mm, _ = fit_plane_robust(ref_mm[ok, None] * rays[ok])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        plane = d_mm / (rays @ normal)
-    dep = np.where(ok, ref_mm - plane, 0.0)
-    num = ndimage.gaussian_filter(dep, sigma_px, mode="nearest")
-    den = ndimage.gaussian_filter(ok.astype(np.float64), sigma_px, mode="nearest")
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(ok & (den > 1e-3), plane + num / den, np.nan)
-
-
-def reference_mean_sigma_mm(capture: CaptureSet, region: Mask, sigma_px: float = 4.0) -> float:
-    """Standard uncertainty of the mean over ``region`` of ``E_K - E_1`` from the smoothed references' noise, mm.
-
-    The smoothed departure is ``sum_j K_ij n_j / den_i``; its mean over the
-    region ``sum_j c_j n_j`` with ``c = K * (1_region / den) / N`` has the
-    variance ``sum_j c_j^2 sigma_j^2`` (``sigma_j`` the reference's frame
-    spread). The noise is common to the region, so neither the per-pixel
-    variance of ``m`` nor the tile jackknife holds it; the two positions add.
-    """
-    n, total = int(region.sum()), 0.0
-    for pos in (capture.positions[0], capture.positions[-1]):
-        path, sigma, _ = depth_stack_to_path(pos.reference.depth_mm, capture.sensor)
-        ok = np.isfinite(path) & np.isfinite(sigma)
-        den = ndimage.gaussian_filter(ok.astype(np.float64), sigma_px, mode="nearest")
-        inv = np.where(region & (den > 1e-3), 1.0 / np.where(den > 1e-3, den, 1.0), 0.0)
-        coef = ndimage.gaussian_filter(inv, sigma_px, mode="nearest") / max(n, 1)
-        total += float(np.sum((coef * np.where(ok, sigma, 0.0)) ** 2))
-    return math.sqrt(total)
-
-
-def _excess(obj: Condition, ref: Condition, capture: CaptureSet, rays: F64) -> tuple[F64, F64]:
-    """Object minus smoothed reference path of one position, and the object path's noise variance."""
-    path, sigma, _ = depth_stack_to_path(obj.depth_mm, capture.sensor)
-    ref_path = depth_stack_to_path(ref.depth_mm, capture.sensor)[0]
-    return np.asarray(path - _smooth_reference(ref_path, rays), dtype=np.float64), np.asarray(sigma**2)
-
-
-def position_difference(capture: CaptureSet, paths: LightPaths) -> tuple[F64, F64]:
-    """``m = E_K - E_1 - |B_K - B_1| (1 - V1.V2)`` and its noise variance (module docstring), mm and mm^2.
-
-    Parameters
-    ----------
-    capture : CaptureSet
-        The (sensor-corrected) capture; its first and last positions are used.
-    paths : LightPaths
-        ``B_1``, ``B_K``, ``V1``, ``V2``.
-
-    Returns
-    -------
-    m, var : ndarray, shape (H, W)
-        NaN where either position's depth is missing.
-    """
-    first, last = capture.positions[0], capture.positions[-1]
-    rays = np.asarray(paths.rays)
-    e1, v1 = _excess(first.object, first.reference, capture, rays)
-    e2, v2 = _excess(last.object, last.reference, capture, rays)
-    b1 = np.asarray(paths.board1_mm)
-    sep = np.linalg.norm(np.asarray(paths.board_mm)[-1] - b1, axis=-1)
-    geo = sep * (1.0 - np.einsum("...i,...i->...", rays, np.asarray(paths.exit_dir)))
-    return e2 - e1 - geo, v1 + v2
-
-
 def _image_coords(capture: CaptureSet) -> tuple[F64, F64]:
     intr = capture.sensor.intrinsics
     v, u = np.mgrid[0 : intr.height, 0 : intr.width].astype(np.float64)
@@ -321,14 +253,6 @@ def _misfit_var(res: F64, var: F64, ok: Mask, sigma_px: float) -> float:
     # Counted only where it exceeds twice its own sampling error (effective samples: one per kernel area).
     n_eff = max(inside.sum() / (4 * math.pi * sigma_px**2), 1.0)
     return excess if excess > 2.0 * float(np.mean(noise_smooth[inside])) * math.sqrt(2.0 / n_eff) else 0.0
-
-
-def fit_pixels(m: F64, var: F64, ok: Mask, clip_sigma: float = 4.0) -> Mask:
-    """``ok`` less the outliers of ``m`` (rims, specular rings): beyond ``clip_sigma`` robust sigmas of own noise."""
-    if not ok.any():
-        return ok
-    z = (m - np.median(m[ok])) / np.sqrt(np.where(ok, var, 1.0))
-    return ok & (np.abs(z - np.median(z[ok])) <= clip_sigma * 1.4826 * float(np.median(np.abs(z[ok]))) + 1e-9)
 
 
 def gap_sensitivity(t1: F64, sep: F64, m: F64, var: F64, step_mm: float = 1.0) -> float:
