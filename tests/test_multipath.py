@@ -8,7 +8,7 @@ from functools import cache
 
 import numpy as np
 import pytest
-from scipy import stats
+from scipy import ndimage, stats
 
 from glassgauge import tof
 from glassgauge.camera import Intrinsics
@@ -17,6 +17,7 @@ from glassgauge.errors import GlassgaugeError
 from glassgauge.metrics import coverage, thickness_error_stats
 from glassgauge.patterns.spec import BoardPatternSpec
 from glassgauge.pipeline import MeasureParams, measure
+from glassgauge.reconstruct import light_paths_from_capture
 from glassgauge.reconstruct.corrections import CorrectionParams
 from glassgauge.reconstruct.depth import depth_stack_to_path, prepare_depth
 from glassgauge.reconstruct.multipath import (
@@ -26,6 +27,7 @@ from glassgauge.reconstruct.multipath import (
     multipath_response_mm,
     truncated_normal_moments,
 )
+from glassgauge.reconstruct.multipath_data import position_difference
 from glassgauge.reconstruct.multipath_profile import GapGeometry, _gaps, diffuse_reflectance, profile_gap
 from glassgauge.reconstruct.recordings import RecordingPaths
 from glassgauge.simulate import SensorSpec, builtin_scene, simulate_capture
@@ -273,3 +275,23 @@ def test_stated_strength_ceiling_is_validated_and_narrows_the_profile():
     assert wide is not None and narrow is not None
     assert wide.strength_range[1] > 0.012 >= narrow.strength_range[1] and narrow.bound_mm < wide.bound_mm
     assert np.all(np.abs(multipath_error_mm(t1, 0.01) - narrow.correction_mm) <= narrow.deviation_mm + 1e-9)
+
+
+def test_position_difference_of_a_noise_free_wedge_is_zero():
+    # The exit ray crosses the boards' gap along V2, the reference ray along V1: for a wedge (V2 != V1) the
+    # geometric term is |B_K - B_1| (1 - V2.n / V1.n); with (1 - V1.V2) m was +-0.39 mm (5-95 %) here.
+    base = builtin_scene("wedge")
+    scene = replace(
+        base,
+        sensor=SensorSpec(intrinsics=SMALL_CAMERA, supersample=1, lens_blur_sigma_px=0.5),
+        board=BoardPatternSpec(bits_x=6, bits_y=6, phase_steps=4),
+        n_frames=2,
+    ).with_options(noise=False)
+    cap = simulate_capture(scene, seed=3)
+    paths = light_paths_from_capture(cap)
+    m, _ = position_difference(cap, paths)
+    assert cap.ground_truth is not None
+    obj = np.asarray(cap.ground_truth.masks["object"], bool)
+    inner = ndimage.binary_erosion(obj, iterations=3) & np.asarray(paths.valid, bool) & np.isfinite(m)
+    assert inner.sum() > 300
+    assert float(np.percentile(np.abs(m[inner]), 95)) < 0.01
