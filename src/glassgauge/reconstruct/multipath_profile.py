@@ -10,17 +10,23 @@ board 1, for at least 90 % of the pixels) the strength ``r`` of a constant
 field is fitted to ``m = eps(t_1 + sep; r) - eps(t_1; r)``
 (:mod:`glassgauge.reconstruct.multipath`) with ``0 <= r <= r_max``.
 
-Profile likelihood: with ``chi^2(k)`` the fit's minimum and ``B`` the
-Birge ratio times the tile jackknife's excess over the formal variance of
+Profile likelihood: with ``chi^2(k)`` the fit's minimum and ``B`` the larger
+of the Birge ratio and the tile jackknife's ratio to the formal variance of
 ``r`` (neighbouring pixels share errors), a pair ``(k, r)`` is accepted
 where ``(chi^2(k) - chi^2_min) / B + (r - r_hat(k))^2 / u_r(k)^2 <= q``
-(``q = 3.84``, 95 % for one parameter); ``u_r^2 = B / I(k) + (u_off /
-mean dG)^2`` holds the drift fits' offset too. The path error at position 1,
-``eps(t_1(x; k); r)``, is monotone in ``r`` at fixed ``k``, so its range
-over the accepted set is that over the accepted ``k`` of the two ends of each
-``r`` interval. The correction is the middle of that range and the whole
-range is the 95 % interval (a worst-case bound: standard uncertainty the
-half-range over 1.96).
+(``q = 3.84``, 95 % for one parameter); ``u_r^2 = B / I(k)`` with the
+information ``I`` less what a common offset between the positions takes
+(``u_off``: the drift fits and the references; marginalised,
+``I -> I - (sum w dG)^2 / (sum w + B / u_off^2)``: where ``dG`` changes
+sign over the object the offset cannot stand in for ``r``). The path error
+at position 1, ``eps(t_1(x; k); r)``, is monotone in ``r`` at fixed ``k``,
+so its range over the accepted set is that over the accepted ``k`` of the
+two ends of each ``r`` interval. The correction is the best fit's ``eps``,
+and the largest departure from it over the range, divided by 1.96, is its
+standard uncertainty, so that the 95 % interval holds every accepted pair
+(the convention of the solver's bounded position, ``solver_default._spread``;
+the middle of a one-sided range, as on a capture without a return, would
+move the thickness by half the range).
 
 ``r_max`` is the physical ceiling of a single-surface return: the
 hemispherical (diffuse) reflectance of the glass surface (the board's light
@@ -240,19 +246,23 @@ def profile_gap(
     rows, cols = np.nonzero(px)
     i_best = np.flatnonzero(possible)[best]
     scale = max(birge, _jackknife_ratio(gaps[i_best][px], sep[px], m[px], w, rows, cols, px.shape))
-    mean_dg = [float(np.mean(multipath_response_mm(g[px] + sep[px]) - multipath_response_mm(g[px])))
-               for g in gaps[possible]]
-    return _accepted_range(gaps[possible], px, fits, scale, np.asarray(mean_dg), r_max, offset_sigma_mm, geo.valid)
+    # A common offset c ~ N(0, u_off^2) between the positions, marginalised: the information on r loses
+    # (sum w dG)^2 / (sum w + B / u_off^2) (the Schur complement; B scales the noise, not the prior).
+    prior = scale / offset_sigma_mm**2 if offset_sigma_mm > 0 else math.inf
+    lost = [float(np.sum(w * (multipath_response_mm(g[px] + sep[px]) - multipath_response_mm(g[px])))) ** 2
+            / (float(np.sum(w)) + prior) for g in gaps[possible]]
+    fits[:, 1] = np.maximum(fits[:, 1] - np.asarray(lost), 1e-300)
+    return _accepted_range(gaps[possible], px, fits, scale, r_max, geo.valid)
 
 
 def _accepted_range(
-    gaps: F64, px: Mask, fits: F64, scale: float, mean_dg: F64, r_max: float, offset_sigma_mm: float, valid: Mask,
+    gaps: F64, px: Mask, fits: F64, scale: float, r_max: float, valid: Mask,
 ) -> PositionProfile | None:
     """Per-pixel range of ``eps(t_1; r)`` over the accepted ``(k, r)`` (module docstring)."""
     r_hat, info, chi2 = fits.T
     r_b = np.clip(r_hat, 0.0, r_max)
     delta = (chi2 - float(np.min(chi2))) / scale
-    var_r = scale / np.maximum(info, 1e-300) + (offset_sigma_mm / np.maximum(np.abs(mean_dg), 1e-9)) ** 2
+    var_r = scale / np.maximum(info, 1e-300)
     # chi^2 is quadratic in r about r_hat: the r with (r - r_hat)^2 <= (r_b - r_hat)^2 + (q - delta) u_r^2.
     accepted = delta <= _Q95
     half = np.sqrt((r_b - r_hat) ** 2 + np.clip(_Q95 - delta, 0.0, None) * var_r)
