@@ -467,7 +467,7 @@ def _fit_into_report(
     )
     if mp is None:
         if not any(note.startswith("multipath not fitted") for note in report.notes):
-            report.notes.append("multipath not fitted (position not determined or too few pixels)")
+            report.notes.append("multipath not fitted (too few pixels, or G(t_K) - G(t_1) too small for the noise)")
         return None
     report.multipath_strength = mp.strength
     report.multipath_strength_sigma = mp.strength_sigma
