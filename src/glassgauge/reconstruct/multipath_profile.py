@@ -160,9 +160,15 @@ def _difference_model(t1: F64, sep: F64, r: float) -> F64:
     return np.asarray(multipath_error_mm(t1 + sep, r) - multipath_error_mm(t1, r))
 
 
-def _fit_constant(t1: F64, sep: F64, m: F64, w: F64, r_max: float, n_iter: int = 3) -> tuple[float, float, float]:
-    """Exact-model strength by Gauss-Newton from 0: ``r_hat``, its information, chi^2 at ``r_hat`` in ``[0, r_max]``."""
-    r, info = 0.0, 0.0
+def _fit_constant(t1: F64, sep: F64, m: F64, w: F64, r_max: float, n_iter: int = 1) -> tuple[float, float, float]:
+    """Exact-model strength: ``r_hat``, its information, chi^2 at ``r_hat`` in ``[0, r_max]``.
+
+    Starts from the first-order least squares (``m = r dG``) and takes
+    ``n_iter`` Gauss-Newton steps on the exact model (its second order is
+    ``r^2``: one step leaves ``O(r^3)``).
+    """
+    x = multipath_response_mm(t1 + sep) - multipath_response_mm(t1)
+    r, info = float(np.sum(w * x * m)) / max(float(np.sum(w * x * x)), 1e-300), 0.0
     for _ in range(n_iter):
         pred = _difference_model(t1, sep, r)
         slope = (_difference_model(t1, sep, r + 1e-4) - pred) / 1e-4
@@ -267,26 +273,25 @@ def _accepted_range(
     accepted = delta <= _Q95
     half = np.sqrt((r_b - r_hat) ** 2 + np.clip(_Q95 - delta, 0.0, None) * var_r)
     r_lo, r_hi = np.clip(r_hat - half, 0.0, r_max), np.clip(r_hat + half, 0.0, r_max)
-    lo = np.full(px.shape, np.inf)
-    hi = np.full(px.shape, -np.inf)
-    for i in np.flatnonzero(accepted):
-        gap = np.where(valid, gaps[i], np.nan)
-        for r in (r_lo[i], r_hi[i]):
-            e = multipath_error_mm(np.nan_to_num(gap), r)
-            lo = np.where(np.isfinite(gap), np.fmin(lo, e), lo)
-            hi = np.where(np.isfinite(gap), np.fmax(hi, e), hi)
-    known = np.isfinite(lo) & np.isfinite(hi)
+    # Only the reconstruction's pixels are corrected: the range is evaluated there, all positions at once.
+    g_acc = gaps[accepted][:, valid]
+    has = np.isfinite(g_acc)
+    ends = [multipath_error_mm(np.nan_to_num(g_acc), r[accepted][:, None]) for r in (r_lo, r_hi)]
+    lo = np.min(np.where(has, np.fmin(*ends), np.inf), axis=0)
+    hi = np.max(np.where(has, np.fmax(*ends), -np.inf), axis=0)
     best = int(np.argmin(chi2))
-    gap_best = np.where(valid, gaps[best], np.nan)
+    gap_best = gaps[best][valid]
     at_best = multipath_error_mm(np.nan_to_num(gap_best), r_b[best])
-    known &= np.isfinite(gap_best)
+    known = np.isfinite(lo) & np.isfinite(hi) & np.isfinite(gap_best)
     # The largest departure from the best fit's error over the accepted set (as the solver's bounded position).
-    dev = np.where(known, np.fmax(np.where(known, hi, 0.0) - at_best, at_best - np.where(known, lo, 0.0)), 0.0)
-    centre = np.where(known, at_best, 0.0)
+    dev_v = np.where(known, np.fmax(np.where(known, hi, 0.0) - at_best, at_best - np.where(known, lo, 0.0)), 0.0)
+    centre_v = np.where(known, at_best, 0.0)
+    on_px = px[valid] & known
     # Pixels without a gap at any accepted position take the fit pixels' median.
-    fill = valid & ~known
-    centre = np.where(fill, float(np.median(centre[px & known])), centre)
-    dev = np.where(fill, float(np.median(dev[px & known])), dev)
+    centre_v = np.where(known, centre_v, float(np.median(centre_v[on_px])))
+    dev_v = np.where(known, dev_v, float(np.median(dev_v[on_px])))
+    centre, dev = np.zeros(px.shape), np.zeros(px.shape)
+    centre[valid], dev[valid] = centre_v, dev_v
     mean_gap = np.array([float(np.mean(g[px])) for g in gaps[accepted]])
     return PositionProfile(
         correction_mm=np.asarray(centre, dtype=np.float64),
