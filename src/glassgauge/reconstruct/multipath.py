@@ -504,8 +504,8 @@ def _correct_by_profile(
         report.notes.append("multipath not fitted (position not determined and too few pixels for its profile)")
         return rec, unfilled, paths
     lo, hi = prof.strength_range
-    report.multipath_strength = 0.5 * (lo + hi)
-    report.multipath_strength_sigma = 0.5 * (hi - lo) / 1.96
+    report.multipath_strength = prof.strength
+    report.multipath_strength_sigma = max(hi - prof.strength, prof.strength - lo) / 1.96
     report.multipath_model = "profile"
     report.notes.append(
         f"multipath with the position not determined: the data allow a mean gap of {prof.gap_range_mm[0]:.0f}-"

@@ -81,6 +81,8 @@ class PositionProfile:
         The largest departure of ``eps(t_1; r)`` from it over the accepted set, mm.
     bound_mm : float
         RMS of ``deviation_mm`` over the fit pixels, mm.
+    strength : float
+        The best fit's ``r`` (the one applied).
     strength_range : (float, float)
         Accepted strengths.
     gap_range_mm : (float, float)
@@ -98,6 +100,7 @@ class PositionProfile:
     correction_mm: F64
     deviation_mm: F64
     bound_mm: float
+    strength: float
     strength_range: tuple[float, float]
     gap_range_mm: tuple[float, float]
     max_strength: float
@@ -297,6 +300,7 @@ def _accepted_range(
         correction_mm=np.asarray(centre, dtype=np.float64),
         deviation_mm=np.asarray(dev, dtype=np.float64),
         bound_mm=float(np.sqrt(np.mean(dev[px] ** 2))),
+        strength=float(r_b[best]),
         strength_range=(float(np.min(r_lo[accepted])), float(np.max(r_hi[accepted]))),
         gap_range_mm=(float(mean_gap.min()), float(mean_gap.max())),
         max_strength=r_max,
