@@ -132,6 +132,11 @@ class CorrectionParams:
         Direct board pixels: white IR ratio object/reference within ``1 +- tol``.
     min_direct_px : int
         Fewest direct board pixels for the drift plane.
+    multipath_max_strength : float or None
+        Ceiling of the board-glass return's strength where the object's
+        position is not determined (``reconstruct.multipath_profile``); None:
+        the glass's hemispherical reflectance (about 0.09). A retroreflective
+        board or a measured bound justifies less.
     """
 
     drift: bool = True
@@ -146,6 +151,7 @@ class CorrectionParams:
     wiggle_slope_prior: float = 0.0
     ir_ratio_tol: float = 0.04
     min_direct_px: int = 200
+    multipath_max_strength: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("drift", "stage", "amplitude", "multipath", "reference_residual", "use_capture_curve"):
@@ -164,6 +170,11 @@ class CorrectionParams:
         if isinstance(self.min_direct_px, bool) or not isinstance(self.min_direct_px, int) or self.min_direct_px < 10:
             raise GlassgaugeError(
                 f"CorrectionParams.min_direct_px: expected an integer >= 10, got {self.min_direct_px!r}"
+            )
+        cap = self.multipath_max_strength
+        if cap is not None and (isinstance(cap, bool) or not isinstance(cap, int | float) or not 0 < cap < 1):
+            raise GlassgaugeError(
+                f"CorrectionParams.multipath_max_strength: expected None or a value in (0, 1), got {cap!r}"
             )
 
 
@@ -196,7 +207,9 @@ class CorrectionReport:
     multipath_strength_sigma : float
         Its standard uncertainty.
     multipath_model : str
-        The strength field the fit chose (``constant`` or ``linear``; "" if not fitted).
+        The strength field the fit chose (``constant`` or ``linear``; ``profile``
+        where the position was not determined and the gap was profiled; "" if
+        not fitted).
     reference_residual_mm : dict
         Per position, RMS of the reference's smoothed departure from its board plane, mm.
     stage_sigma_mm : float

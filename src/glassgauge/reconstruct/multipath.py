@@ -12,8 +12,8 @@ the fused distance (weights ``w_f``) is off by::
               = r G(t) + O(r^2),   G(t) = sum_f w_f s_f sin(t / s_f)
 
 For a plate the excess path is the same at every board position, so
-``m = E_K - E_1 - |B_K - B_1| (1 - V1.V2)`` (the last term: a wedge's own
-geometric difference) measures ``eps(t_K) - eps(t_1)`` with
+``m = E_K - E_1 - |B_K - B_1| (1 - V2.n / V1.n)`` (``n`` the board normal;
+the last term: a wedge's own geometric difference) measures ``eps(t_K) - eps(t_1)`` with
 ``t_K = t_1 + |B_K - B_1|``. Where the reconstruction fixed the object's
 position, ``t_1 = |B_1 - A_2|`` is known and the strength follows by weighted
 least squares (weights: the inverse noise variance of ``m`` from the frame
@@ -28,10 +28,14 @@ reflectance and the board's albedo vary slowly over the object); the linear
 one is kept only when it lowers the BIC. Since ``G(t_K) - G(t_1)`` is almost
 the same at every pixel, a residual offset between the two positions' object
 recordings (the drift fits' standard errors) is indistinguishable from ``r``:
-its standard uncertainty enters ``u(r)``. A second return only lengthens a
+its standard uncertainty enters ``u(r)``, and so does that of the smoothed
+references' noise averaged over the object (:func:`reference_mean_sigma_mm`),
+which is common to the pixels as well. A second return only lengthens a
 path, so ``r >= 0``; a fit below three standard errors is not applied (the
 data say ``r = 0 +- u(r)``), one above is, with the standard deviation of its
-posterior truncated to ``r >= 0`` (:func:`constrained_strength`).
+posterior truncated to ``r >= 0`` (:func:`constrained_strength`). A common
+error of ``t_1`` enters through :func:`gap_sensitivity`; without a determined
+position the gap is profiled instead (:mod:`.multipath_profile`).
 """
 
 from __future__ import annotations
@@ -41,15 +45,15 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 from scipy import ndimage, special
 
-from glassgauge import tof
 from glassgauge.camera import undistort_normalized
-from glassgauge.capture import CaptureSet, Condition
-from glassgauge.patterns.board import fit_plane_robust
+from glassgauge.capture import CaptureSet
 from glassgauge.reconstruct.corrections import CorrectionParams, CorrectionReport, drift_offset_sigma_mm
-from glassgauge.reconstruct.depth import depth_stack_to_path
+from glassgauge.reconstruct.multipath_data import fit_pixels, position_difference, reference_mean_sigma_mm
+from glassgauge.reconstruct.multipath_model import multipath_error_mm, multipath_response_mm
+from glassgauge.reconstruct.multipath_profile import GapGeometry, diffuse_reflectance, profile_gap
 from glassgauge.reconstruct.paths import LightPaths
 from glassgauge.reconstruct.result import Reconstruction
 
@@ -58,40 +62,17 @@ __all__ = [
     "constrained_strength",
     "correct_multipath",
     "estimate_multipath",
+    "fit_pixels",
+    "gap_sensitivity",
     "multipath_error_mm",
     "multipath_response_mm",
     "position_difference",
+    "reference_mean_sigma_mm",
     "truncated_normal_moments",
 ]
 
 F64 = NDArray[np.float64]
 Mask = NDArray[np.bool_]
-
-_C_MM_PER_S = 299_792_458_000.0
-
-
-def multipath_response_mm(gap_mm: ArrayLike, profile: tof.ToFProfile | None = None) -> F64:
-    """``G(t) = sum_f w_f s_f sin(t / s_f)``: fused distance error per unit strength, mm (first order)."""
-    prof = tof.KINECT_V2_TOF if profile is None else profile
-    t = np.asarray(gap_mm, dtype=np.float64)
-    out = np.zeros_like(t)
-    for f, w in zip(prof.freqs_hz, prof.weights, strict=True):
-        scale = _C_MM_PER_S / (4.0 * math.pi * f)
-        out += w * scale * np.sin(t / scale)
-    return out
-
-
-def multipath_error_mm(gap_mm: ArrayLike, strength: ArrayLike, profile: tof.ToFProfile | None = None) -> F64:
-    """Exact fused distance error ``eps(t; r)`` of a second return (module docstring), mm."""
-    prof = tof.KINECT_V2_TOF if profile is None else profile
-    t = np.asarray(gap_mm, dtype=np.float64)
-    r = np.asarray(strength, dtype=np.float64)
-    out = np.zeros(np.broadcast_shapes(t.shape, r.shape))
-    for f, w in zip(prof.freqs_hz, prof.weights, strict=True):
-        scale = _C_MM_PER_S / (4.0 * math.pi * f)
-        out += w * scale * np.arctan2(r * np.sin(t / scale), 1.0 + r * np.cos(t / scale))
-    return out
-
 
 def truncated_normal_moments(mean: float, sigma: float) -> tuple[float, float]:
     """Mean and standard deviation of ``N(mean, sigma^2)`` truncated to ``[0, inf)``.
@@ -178,53 +159,6 @@ class MultipathEstimate:
     def apply(self, paths: LightPaths) -> LightPaths:
         """Light paths with ``D`` corrected."""
         return replace(paths, path_mm=np.asarray(paths.path_mm) - self.correction_mm)
-
-
-def _smooth_reference(ref_mm: F64, rays: F64, sigma_px: float = 4.0) -> F64:
-    """The reference path without its noise: its fitted board plane plus the smoothed departure from it."""
-    ok = np.isfinite(ref_mm)
-    if ok.sum() < 100:
-        return ref_mm
-    normal, d_mm, _ = fit_plane_robust(ref_mm[ok, None] * rays[ok])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        plane = d_mm / (rays @ normal)
-    dep = np.where(ok, ref_mm - plane, 0.0)
-    num = ndimage.gaussian_filter(dep, sigma_px, mode="nearest")
-    den = ndimage.gaussian_filter(ok.astype(np.float64), sigma_px, mode="nearest")
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(ok & (den > 1e-3), plane + num / den, np.nan)
-
-
-def _excess(obj: Condition, ref: Condition, capture: CaptureSet, rays: F64) -> tuple[F64, F64]:
-    """Object minus smoothed reference path of one position, and the object path's noise variance."""
-    path, sigma, _ = depth_stack_to_path(obj.depth_mm, capture.sensor)
-    ref_path = depth_stack_to_path(ref.depth_mm, capture.sensor)[0]
-    return np.asarray(path - _smooth_reference(ref_path, rays), dtype=np.float64), np.asarray(sigma**2)
-
-
-def position_difference(capture: CaptureSet, paths: LightPaths) -> tuple[F64, F64]:
-    """``m = E_K - E_1 - |B_K - B_1| (1 - V1.V2)`` and its noise variance (module docstring), mm and mm^2.
-
-    Parameters
-    ----------
-    capture : CaptureSet
-        The (sensor-corrected) capture; its first and last positions are used.
-    paths : LightPaths
-        ``B_1``, ``B_K``, ``V1``, ``V2``.
-
-    Returns
-    -------
-    m, var : ndarray, shape (H, W)
-        NaN where either position's depth is missing.
-    """
-    first, last = capture.positions[0], capture.positions[-1]
-    rays = np.asarray(paths.rays)
-    e1, v1 = _excess(first.object, first.reference, capture, rays)
-    e2, v2 = _excess(last.object, last.reference, capture, rays)
-    b1 = np.asarray(paths.board1_mm)
-    sep = np.linalg.norm(np.asarray(paths.board_mm)[-1] - b1, axis=-1)
-    geo = sep * (1.0 - np.einsum("...i,...i->...", rays, np.asarray(paths.exit_dir)))
-    return e2 - e1 - geo, v1 + v2
 
 
 def _image_coords(capture: CaptureSet) -> tuple[F64, F64]:
@@ -321,6 +255,22 @@ def _misfit_var(res: F64, var: F64, ok: Mask, sigma_px: float) -> float:
     return excess if excess > 2.0 * float(np.mean(noise_smooth[inside])) * math.sqrt(2.0 / n_eff) else 0.0
 
 
+def gap_sensitivity(t1: F64, sep: F64, m: F64, var: F64, step_mm: float = 1.0) -> float:
+    """``d mean(eps(t_1; r(t_1))) / d t_1`` with ``r`` refitted to ``m`` at every gap: path mm per mm of gap.
+
+    To first order ``r = sum w dG m / sum w dG^2`` (``dG = G(t_1 + sep) - G(t_1)``)
+    and ``eps = r G(t_1)``, so a common gap error ``dt`` moves the predicted
+    error by ``eps (G'/G - dG'/dG) dt``; evaluated by a central difference.
+    """
+    w = 1.0 / var
+    ends = []
+    for dt in (-step_mm, step_mm):
+        x = multipath_response_mm(t1 + dt + sep) - multipath_response_mm(t1 + dt)
+        r = float(np.sum(w * x * m) / max(float(np.sum(w * x * x)), 1e-300))
+        ends.append(r * float(np.mean(multipath_response_mm(t1 + dt))))
+    return (ends[1] - ends[0]) / (2.0 * step_mm)
+
+
 def _gap_everywhere(t1: F64, known: Mask, where: Mask, xy: tuple[F64, F64]) -> F64:
     """``t_1`` where it is known, a plane in ``(x_u, y_u)`` fitted to it elsewhere on ``where``."""
     out = np.where(known, t1, np.nan)
@@ -340,6 +290,7 @@ def estimate_multipath(
     measured: Mask | None = None,
     difference: tuple[F64, F64] | None = None,
     offset_sigma_mm: float = 0.0,
+    gap_sigma_mm: float = 0.0,
     min_px: int = 200,
     clip_sigma: float = 4.0,
     misfit_sigma_px: float = 4.0,
@@ -361,7 +312,12 @@ def estimate_multipath(
         :func:`position_difference` of ``capture`` and ``paths``, when already computed.
     offset_sigma_mm : float
         Standard uncertainty of a common offset between the two positions'
-        object paths left by the drift correction, mm (enters ``u(r)``).
+        object paths left by the drift correction, mm (enters ``u(r)``, with
+        the smoothed references' noise, :func:`reference_mean_sigma_mm`).
+    gap_sigma_mm : float
+        Standard uncertainty of a common error of ``t_1`` (the position's,
+        e.g. a distance cue's), mm; enters the residual through
+        ``d eps(t_1; r(t_1)) / d t_1`` (:func:`gap_sensitivity`).
     min_px : int
         Fewest usable pixels.
     clip_sigma : float
@@ -390,9 +346,7 @@ def estimate_multipath(
     if ok.sum() < min_px:
         return None
     dg = multipath_response_mm(t1 + sep) - multipath_response_mm(t1)
-    # Outliers (rims, specular rings) clipped about the median in units of each pixel's own noise.
-    z = (m - np.median(m[ok])) / np.sqrt(np.where(ok, var, 1.0))
-    keep = ok & (np.abs(z - np.median(z[ok])) <= clip_sigma * 1.4826 * float(np.median(np.abs(z[ok]))) + 1e-9)
+    keep = fit_pixels(m, var, ok, clip_sigma)
     # Below 1 mm of dG per unit strength the positions cannot tell a 1 % return from the noise.
     if keep.sum() < min_px or float(np.sqrt(np.mean(dg[keep] ** 2))) < 1.0:
         return None
@@ -403,8 +357,10 @@ def estimate_multipath(
     fitted = float(mean_basis @ coef)
     jackknife = _block_jackknife_var(sub, keep) if model == "constant" else 0.0
     sig_stat2 = max(float(mean_basis @ cov @ mean_basis), jackknife)
-    # A common offset between the positions' object paths looks like r times the mean of dG.
-    sig_off = offset_sigma_mm / max(abs(float(np.mean(dg[keep]))), 1e-9)
+    # A common offset between the positions' paths (drift fits, the references' smoothed noise) looks like
+    # r times the mean of dG.
+    offset = math.hypot(offset_sigma_mm, reference_mean_sigma_mm(capture, keep))
+    sig_off = offset / max(abs(float(np.mean(dg[keep]))), 1e-9)
     fitted_sigma = math.sqrt(sig_stat2 + sig_off**2)
     strength, strength_sigma = constrained_strength(fitted, fitted_sigma)
     g1 = multipath_response_mm(t1)
@@ -413,7 +369,9 @@ def estimate_multipath(
     # strength, carried to the position-1 path by G(t1) / dG; where none is, half its variance (one position's).
     lever = g_typ / max(float(np.sqrt(np.mean(dg[keep] ** 2))), 1e-9)
     misfit = math.sqrt(_misfit_var(res, sub[3], keep, misfit_sigma_px)) * (lever if strength > 0 else math.sqrt(0.5))
-    residual = math.hypot(strength_sigma * g_typ, misfit)
+    # A common error of the gap moves the strength the fit finds and the error it predicts (applied fits only).
+    gap_term = abs(gap_sensitivity(sub[0], sub[1], sub[2], sub[3])) * gap_sigma_mm if strength > 0 else 0.0
+    residual = math.hypot(math.hypot(strength_sigma * g_typ, misfit), gap_term)
     uncorrected = math.hypot(math.hypot(strength, strength_sigma) * g_typ, misfit)
     field = np.full(m.shape, strength)
     if model == "linear" and strength > 0:
@@ -447,6 +405,12 @@ def correct_multipath(
 ) -> tuple[Reconstruction, LightPaths, LightPaths]:
     """Fit the board-glass multipath, correct both sets of light paths and solve again; the gap refined once.
 
+    Where the position is not determined the gap is profiled over the
+    position mode instead (:mod:`glassgauge.reconstruct.multipath_profile`):
+    the correction is the best fit's position-1 error, the budget gets the
+    largest departure from it over 1.96 (the whole range in the 95 % interval) and
+    ``report.multipath_model`` is ``"profile"``.
+
     The gap ``t_1`` comes from the reconstruction, which the uncorrected error
     biases: the fit is repeated with the corrected reconstruction and solved
     again when its correction moved by more than a fifth of its own
@@ -474,6 +438,8 @@ def correct_multipath(
         The final solve and the corrected ``unfilled`` and ``paths``.
     """
     inputs = (np.isfinite(np.asarray(unfilled.path_mm)), position_difference(capture, paths))
+    if not bool(rec.position_determined):
+        return _correct_by_profile(solve, capture, rec, (unfilled, paths), report, params, inputs)
     mp = _fit_into_report(capture, paths, rec, report, params, inputs)
     if mp is None or not np.any(mp.correction_mm):
         return rec, unfilled, paths
@@ -495,10 +461,13 @@ def _fit_into_report(
 ) -> MultipathEstimate | None:
     """:func:`estimate_multipath` with what it found written to the report; None where nothing is to be applied."""
     offset = drift_offset_sigma_mm(capture, report)
-    mp = estimate_multipath(capture, paths, rec, measured=inputs[0], difference=inputs[1], offset_sigma_mm=offset)
+    gap_sigma = float(rec.position_std_mm) if math.isfinite(float(rec.position_std_mm)) else 0.0
+    mp = estimate_multipath(
+        capture, paths, rec, measured=inputs[0], difference=inputs[1], offset_sigma_mm=offset, gap_sigma_mm=gap_sigma
+    )
     if mp is None:
         if not any(note.startswith("multipath not fitted") for note in report.notes):
-            report.notes.append("multipath not fitted (position not determined or too few pixels)")
+            report.notes.append("multipath not fitted (too few pixels, or G(t_K) - G(t_1) too small for the noise)")
         return None
     report.multipath_strength = mp.strength
     report.multipath_strength_sigma = mp.strength_sigma
@@ -510,3 +479,44 @@ def _fit_into_report(
     report.residual_path_mm["multipath"] = mp.residual_mm
     report.applied["multipath"] = bool(np.any(mp.correction_mm))
     return mp
+
+
+def _correct_by_profile(
+    solve: Callable[[LightPaths], Reconstruction],
+    capture: CaptureSet,
+    rec: Reconstruction,
+    both: tuple[LightPaths, LightPaths],
+    report: CorrectionReport,
+    params: CorrectionParams,
+    inputs: tuple[Mask, tuple[F64, F64]],
+) -> tuple[Reconstruction, LightPaths, LightPaths]:
+    """The profile over the position mode, written to the report and (``params.multipath``) corrected and solved."""
+    unfilled, paths = both
+    m, var = inputs[1]
+    valid = np.asarray(rec.valid, bool)
+    fit = fit_pixels(m, var, valid & inputs[0] & np.isfinite(m) & np.isfinite(var) & (var > 0))
+    offset = math.hypot(drift_offset_sigma_mm(capture, report), reference_mean_sigma_mm(capture, fit))
+    cap = params.multipath_max_strength
+    r_max = diffuse_reflectance(float(rec.n)) if cap is None else float(cap)
+    geo = GapGeometry.from_solution(paths, rec)
+    prof = profile_gap(geo, inputs[1], fit, r_max, offset_sigma_mm=offset)
+    if prof is None:
+        report.notes.append("multipath not fitted (position not determined and too few pixels for its profile)")
+        return rec, unfilled, paths
+    lo, hi = prof.strength_range
+    report.multipath_strength = prof.strength
+    report.multipath_strength_sigma = max(hi - prof.strength, prof.strength - lo) / 1.96
+    report.multipath_model = "profile"
+    report.notes.append(
+        f"multipath with the position not determined: the data allow a mean gap of {prof.gap_range_mm[0]:.0f}-"
+        f"{prof.gap_range_mm[1]:.0f} mm and r = {lo:.4f}-{hi:.4f} (r_max {prof.max_strength:.3f}); the position-1 "
+        f"path error is corrected by the best fit's, +-{prof.bound_mm:.2f} mm (RMS) the 95 % bound of the rest"
+    )
+    if not params.multipath:
+        worst = (np.abs(prof.correction_mm) + prof.deviation_mm)[valid]
+        report.residual_path_mm["multipath"] = float(np.sqrt(np.mean(worst**2))) / 1.96 if worst.size else 0.0
+        return rec, unfilled, paths
+    report.residual_path_mm["multipath"] = prof.bound_mm / 1.96
+    report.applied["multipath"] = True
+    fixed = replace(paths, path_mm=np.asarray(paths.path_mm) - prof.correction_mm)
+    return solve(fixed), replace(unfilled, path_mm=np.asarray(unfilled.path_mm) - prof.correction_mm), fixed
