@@ -336,9 +336,34 @@ def _apply_curve(capture: CaptureSet, curve: DepthCurve, to_depth: F64) -> Captu
     return replace(capture, positions=new)
 
 
+def _log_ratio(numerator: F64, denominator: F64) -> F64:
+    """``ln(numerator / denominator)``, 0 where it is not finite or beyond 1.5 (not the same surface)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.log(numerator / denominator)
+    return np.where(np.isfinite(ratio) & (np.abs(ratio) < 1.5), ratio, 0.0)
+
+
+def _board_level(work: RecordingPaths, k: int, ir_white: F64) -> float:
+    """Median white IR of the board in position ``k``'s reference (white over black above e^0.5)."""
+    names = work.capture.board.pattern_names()
+    black = np.asarray(work.positions[k].reference.ir[names.index("black")], dtype=np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        board = np.isfinite(ir_white) & (np.log(ir_white / black) > 0.5)
+    return float(np.median(ir_white[board])) if board.any() else float(np.nanmedian(ir_white))
+
+
 def _correct_amplitude(work: RecordingPaths, params: CorrectionParams, report: CorrectionReport) -> None:
-    """Amplitude-related offset: the slope per e-fold from the dark-pattern depth, the amplitude change from the IR."""
+    """Amplitude-related offset: the slope per e-fold from the dark-pattern depth, the amplitude change from the IR.
+
+    Every recording is brought to one amplitude ``I0`` (the median white IR
+    of the first reference's board): the reference by ``-k ln(I0 / I_ref)``, the
+    object by that and ``-k ln(I_ref / I_obj)``. The reference's own offset
+    varies over the board with the light's fall-off and between the board
+    distances; left in, it bends the board plane and reads as a range slope
+    (wiggling) and as a stage offset.
+    """
     amp_resid = 0.0
+    level = None
     for k, pos in enumerate(work.positions):
         slope = _amplitude_slope(work, k)
         if slope is None:
@@ -348,15 +373,17 @@ def _correct_amplitude(work: RecordingPaths, params: CorrectionParams, report: C
         ir_o, ir_r = work.white(k, "object"), work.white(k, "reference")
         if ir_o is None or ir_r is None:
             continue
-        with np.errstate(invalid="ignore", divide="ignore"):
-            log_ratio = np.log(ir_r / ir_o)
-        log_ratio = np.where(np.isfinite(log_ratio) & (np.abs(log_ratio) < 1.5), log_ratio, 0.0)
+        if level is None:
+            level = _board_level(work, k, ir_r)
+        log_ratio = _log_ratio(ir_r, ir_o)
         if k == 0:
             glass = np.abs(log_ratio) > 2 * params.ir_ratio_tol
             typical = float(np.median(np.abs(log_ratio[glass]))) if glass.any() else 0.0
             amp_resid = k_sigma * typical if params.amplitude else abs(k_mm) * typical
         if params.amplitude:
-            work.add_shift(k, "object", -k_mm * log_ratio)
+            common = -k_mm * _log_ratio(np.full(ir_r.shape, level), ir_r)
+            work.add_shift(k, "reference", common)
+            work.add_shift(k, "object", common - k_mm * log_ratio)
     if not report.amplitude_slope_mm:
         report.notes.append("no dark-pattern depth: the amplitude-related offset is neither corrected nor assessed")
     report.applied["amplitude"] = params.amplitude and bool(report.amplitude_slope_mm)
