@@ -60,7 +60,7 @@ from glassgauge.reconstruct.fill import FillDecision, choose_fill
 from glassgauge.reconstruct.holes import SPECULAR_DILATE_PX_AT_512, find_holes, glare_mask, white_ir
 from glassgauge.reconstruct.index import IndexChoice, choose_indices, index_term
 from glassgauge.reconstruct.multipath import correct_multipath
-from glassgauge.reconstruct.wiggle import WIGGLE_DETECTION_SLOPE
+from glassgauge.reconstruct.wiggle import WiggleEvidence
 
 __all__ = [
     "DEFAULT_PATCHER",
@@ -292,7 +292,8 @@ def measure(
         rec, result, notes = _solve(
             capture, params, choice, corrections, paths, holes, result, fill_params, guide_ir
         )
-        wiggle = float(paths.extra.get("reference_wiggle_slope", math.nan))
+        evidence = paths.extra.get("reference_wiggle")
+        wiggle = evidence if isinstance(evidence, WiggleEvidence) else WiggleEvidence(math.nan, math.nan)
         rec, budget, n_group_std = _combine_uncertainty(result.paths, rec, choice, corrections, params, wiggle)
     depth_after = np.asarray(
         path_to_zdepth(np.where(result.filled, result.paths.path_mm, path_holes), intr), dtype=np.float64
@@ -335,11 +336,11 @@ def _combine_uncertainty(
     choice: IndexChoice,
     corrections: CorrectionReport,
     params: MeasureParams,
-    wiggle_slope: float,
+    wiggle: WiggleEvidence,
 ) -> tuple[Reconstruction, dict[str, float], float | None]:
     """The solve's uncertainty with the index term and the sensor systematics in quadrature, and the budget."""
     index_mm, n_std, n_group_std = index_term(paths, rec, choice, params.solver.window)
-    budget, systematic_mm = _budget(paths, rec, corrections, params, wiggle_slope)
+    budget, systematic_mm = _budget(paths, rec, corrections, params, wiggle)
     uncertainty = np.asarray(rec.uncertainty_mm, dtype=np.float64)
     rec = replace(
         rec,
@@ -430,16 +431,19 @@ def _residual_sigma_px(params: MeasureParams, width_px: int) -> float:
 
 
 def _budget(
-    paths: LightPaths, rec: Reconstruction, corrections: CorrectionReport, params: MeasureParams, observed: float
+    paths: LightPaths, rec: Reconstruction, corrections: CorrectionReport, params: MeasureParams, wiggle: WiggleEvidence
 ) -> tuple[dict[str, float], F64]:
     """GUM budget (``reconstruct.budget``) and the per-pixel map of the sensor systematics, mm."""
     prior = 0.0 if params.corrections is None else float(params.corrections.wiggle_slope_prior)
-    if not corrections.applied.get("depth_curve") and math.isfinite(observed) and observed >= WIGGLE_DETECTION_SLOPE:
+    if not corrections.applied.get("depth_curve") and wiggle.detected:
         corrections.notes.append(
-            f"the reference boards' ranges depart from their planes with a slope of {observed:.4f} (wiggling?); "
+            f"the reference boards' ranges depart from their planes with a slope of {wiggle.slope:.4f} (wiggling?); "
             "no depth curve applied: it enters the uncertainty (glassgauge calibrate-depth corrects it)"
         )
-        prior = max(prior, observed)
+        prior = max(prior, wiggle.slope)
+    elif not corrections.applied.get("depth_curve") and math.isfinite(wiggle.limit):
+        # A wiggle below the detection limit is not seen: the limit bounds it (rectangular, type B).
+        prior = max(prior, wiggle.limit / math.sqrt(3.0))
     budget = uncertainty_budget(paths, rec, corrections, wiggle_slope_prior=prior)
     unc = np.asarray(rec.uncertainty_mm, dtype=np.float64)
     return budget, systematic_map(budget, np.isfinite(unc))

@@ -33,7 +33,7 @@ from glassgauge.reconstruct.board_calibration import CalibratedBoards, calibrate
 from glassgauge.reconstruct.depth import depth_stack_to_path
 from glassgauge.reconstruct.object_region import RegionParams, attenuating_regions, object_region
 from glassgauge.reconstruct.opaque import detect_markers, detect_mount
-from glassgauge.reconstruct.wiggle import reference_wiggle_slope
+from glassgauge.reconstruct.wiggle import reference_wiggle
 
 __all__ = [
     "LightPaths",
@@ -535,8 +535,8 @@ def light_paths_from_capture(
     Returns
     -------
     LightPaths
-        ``extra["reference_wiggle_slope"]``: the reference boards' range departure slope
-        (:func:`glassgauge.reconstruct.wiggle.reference_wiggle_slope`);
+        ``extra["reference_wiggle"]``: the reference boards' range departure slope and its
+        detection limit (:func:`glassgauge.reconstruct.wiggle.reference_wiggle`);
         ``extra["object_rejected_px"]``: candidate pixels of excess path that
         the direct excess did not confirm (0 with ``object_mask``).
 
@@ -590,5 +590,5 @@ def light_paths_from_capture(
         markers=markers if markers.any() else None,
     )
     paths.extra["object_rejected_px"] = n_rejected
-    paths.extra["reference_wiggle_slope"] = reference_wiggle_slope(boards)
+    paths.extra["reference_wiggle"] = reference_wiggle(boards)
     return paths
