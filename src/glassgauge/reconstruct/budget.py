@@ -26,8 +26,10 @@ Terms (thickness mm, median over the measured pixels):
   noise (from its residuals); without a correction the fitted error itself;
   without a fit (position not determined) the disagreement of the excess
   path between the board positions;
-- ``wiggle_uncalibrated``: a stated prior on the wiggling slope when no depth
-  curve was applied (``c_E * slope * E``), 0 without one.
+- ``wiggle_uncalibrated``: when no depth curve was applied, ``c_E * slope * E``
+  with the slope the pipeline passes (a stated prior, the reference boards'
+  detected slope, or their detection limit over sqrt(3):
+  :mod:`glassgauge.reconstruct.wiggle`); 0 with a curve.
 
 :func:`systematic_map` is the per-pixel root sum of squares of the systematic
 terms that the solver's uncertainty does not hold; the pipeline adds it in
