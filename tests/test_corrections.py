@@ -137,3 +137,19 @@ def test_amplitude_offset_corrected_from_the_dark_pattern_depth():
     effect_on = abs(on["bias_mm"] - ideal["bias_mm"])
     assert effect_off > 0.2 and effect_on < 0.2 * effect_off
     assert m_off.uncertainty_budget["amplitude"] > 0.5 * effect_off
+
+
+def test_the_references_amplitude_offset_is_no_stage_offset():
+    # The far board returns less light (1 / d^2): left in the reference, its offset reads as a plane offset.
+    errors = SensorErrors(amplitude_offset_mm=3.0, dark_depth_frames=5)
+    capture = small_capture(errors)
+    _, report = correct_capture(capture)
+    names = capture.board.pattern_names()
+    white = [np.asarray(p.reference.ir[names.index("white")], float) for p in capture.positions]
+    black = [np.asarray(p.reference.ir[names.index("black")], float) for p in capture.positions]
+    level = [float(np.median(w[np.log(w / b) > 0.5])) for w, b in zip(white, black, strict=True)]
+    left_in = errors.amplitude_slope_mm * math.log(level[0] / level[1])
+    assert left_in > 0.2
+    assert abs(report.stage_offset_mm["far"]) < 0.15 * left_in
+    _, off = correct_capture(capture, CorrectionParams(amplitude=False))
+    assert off.stage_offset_mm["far"] == pytest.approx(left_in, rel=0.3)
