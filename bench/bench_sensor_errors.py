@@ -156,8 +156,8 @@ def main() -> None:
                 )
     (OUT / f"sensor_errors{args.tag}.json").write_text(json.dumps(rows, indent=1, default=float))
     lines = [
-        "| scene | error | RMSE off / on (mm) | bias off / on (mm) | coverage off / on | removed (%) |",
-        "|---|---|---|---|---|---|",
+        "| scene | error | RMSE off / on (mm) | bias off / on (mm) | coverage off / on | median u on | removed (%) |",
+        "|---|---|---|---|---|---|---|",
     ]
     base = {r["scene"]: r for r in rows if r["error"] == "none" and r["correction"] == "on"}
     for i in range(0, len(rows), 2):
@@ -171,7 +171,7 @@ def main() -> None:
         lines.append(
             f"| {off['scene']} | {off['error']} | {off['rmse_mm']:.3f} / {on['rmse_mm']:.3f} | "
             f"{off['bias_mm']:+.3f} / {on['bias_mm']:+.3f} | {off['coverage95']:.2f} / {on['coverage95']:.2f} | "
-            f"{removed} |"
+            f"{on['u_median_mm']:.3f} | {removed} |"
         )
     (OUT / f"sensor_errors{args.tag}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
