@@ -14,6 +14,7 @@ from glassgauge.patching import detect_specular
 from glassgauge.patterns.spec import BoardPatternSpec
 from glassgauge.pipeline import MeasureParams, measure
 from glassgauge.reconstruct import light_paths_from_capture
+from glassgauge.reconstruct.result import SolverParams
 from glassgauge.simulate import SensorSpec, builtin_scene, simulate_capture
 
 # A narrow 128 x 106 camera (4.3 mm per pixel at the plate), a coarser board, 5 frames: a few seconds.
@@ -48,11 +49,27 @@ def test_nomount_scene_has_no_mount_and_sees_the_bare_board():
     assert m["board_near"][ring].mean() > 0.95
 
 
-def test_nomount_plate_keeps_its_rim_and_is_measured_with_covering_uncertainty():
-    capture = nomount_plate()
-    result = measure(capture, MeasureParams())
+def _rough_distance(capture: CaptureSet, off_mm: float) -> SolverParams:
+    """A distance cue ``off_mm`` from the true mean front range, stated at 20 mm (a tape measure's guess)."""
     truth = capture.ground_truth
     assert truth is not None
+    rng = np.linalg.norm(np.asarray(truth.front_mm), axis=-1)
+    obj = np.asarray(truth.masks["object"], dtype=bool) & np.isfinite(rng)
+    return SolverParams(position_cue="distance", distance_mm=float(rng[obj].mean()) + off_mm, distance_std_mm=20.0)
+
+
+def test_nomount_plate_keeps_its_rim_and_is_measured_with_covering_uncertainty():
+    capture = nomount_plate()
+    truth = capture.ground_truth
+    assert truth is not None
+    bare = measure(capture, MeasureParams())
+    # Nothing fixes the distance, so the board-glass gap is unknown and two board positions cannot
+    # exclude a multipath return there: not determined, and the reason says what fixes it.
+    assert not bare.thickness_determined
+    assert "multipath" in bare.reconstruction.not_determined_reason
+    assert "--front-distance-mm" in bare.reconstruction.not_determined_reason
+    result = measure(capture, MeasureParams(solver=_rough_distance(capture, 10.0)))
+    assert result.thickness_determined
     obj = np.asarray(truth.masks["object"], dtype=bool)
     inside = ndimage.distance_transform_cdt(obj, metric="chessboard")
     rim = obj & (inside >= 3) & (inside <= 6) & ~ndimage.binary_dilation(truth.masks["specular"], iterations=2)
@@ -65,7 +82,7 @@ def test_nomount_plate_keeps_its_rim_and_is_measured_with_covering_uncertainty()
     err = (result.thickness_mm - truth.thickness_mm)[ok]
     sigma = result.uncertainty_mm[ok]
     coverage = float(np.mean(np.abs(err) <= 1.96 * sigma))
-    # Measured: 0.983 / 0.976 / 0.978 (seeds 3 / 4 / 5); issue 12's target for plates is 0.93-0.98.
+    # Measured with the rough distance: 0.976 / 0.933 / 0.953 (seeds 3 / 4 / 5); issue 12's target: 0.93-0.98.
     assert 0.93 <= coverage <= 1.0
     assert np.sqrt(np.mean(err**2)) < 0.3
 

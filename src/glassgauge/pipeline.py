@@ -361,8 +361,9 @@ def _combine_uncertainty(
         # The gap's range left by the position's profile is the same kind of not-determined as the position's own.
         reason = (
             f"nothing fixes the object's distance along the rays, so the board-glass multipath gap is unknown: its "
-            f"possible error moves the thickness by {mp_mm:.2f} mm (1 sigma); put a mount in view, give a measured "
-            "front distance (--front-distance-mm) or use a retroreflective board"
+            f"possible error moves the thickness by {mp_mm:.2f} mm (1 sigma); put a mount or markers in view, give "
+            "the front distance, a rough one will do (--front-distance-mm with --front-distance-std-mm 20), "
+            "or use a retroreflective board"
         )
         rec = replace(rec, thickness_determined=False, not_determined_reason=reason)
     return rec, budget, n_group_std
