@@ -48,11 +48,17 @@ from scipy import ndimage
 from glassgauge.camera import ray_norm_factor
 from glassgauge.capture import CaptureSet, Condition, depth_to_path_mm
 from glassgauge.errors import GlassgaugeError
-from glassgauge.patterns.board import fit_plane_robust
 from glassgauge.reconstruct.depth_curve import DepthCurve, read_depth_curve
 from glassgauge.reconstruct.recordings import RecordingPaths, shift_condition
+from glassgauge.reconstruct.stage_readings import (
+    DEFAULT_STAGE_STD_MM,
+    check_stage_std_mm,
+    correct_stage,
+    stage_std_mm,
+)
 
 __all__ = [
+    "DEFAULT_STAGE_STD_MM",
     "CorrectionParams",
     "CorrectionReport",
     "correct_capture",
@@ -65,29 +71,6 @@ __all__ = [
 F64 = NDArray[np.float64]
 F32 = NDArray[np.float32]
 Mask = NDArray[np.bool_]
-
-#: Standard uncertainty of a stage reading when neither the caller nor the capture states one, mm.
-DEFAULT_STAGE_STD_MM = 0.02
-
-
-def _check_stage_std(value: object, name: str) -> float:
-    """``value`` as a stage reading's standard uncertainty: a finite number of mm in 0..50."""
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise GlassgaugeError(f"{name}: expected a number of mm, got {value!r}")
-    if not 0 <= value <= 50:
-        raise GlassgaugeError(f"{name}: expected a standard uncertainty of 0-50 mm, got {value!r}")
-    return float(value)
-
-
-def stage_std_mm(capture: CaptureSet, params: CorrectionParams) -> float:
-    """The stage readings' standard uncertainty: the caller's, else the capture's record, else the default, mm."""
-    if params.stage_sigma_mm is not None:
-        return float(params.stage_sigma_mm)
-    recorded = capture.metadata.get("stage_std_mm")
-    if recorded is None:
-        return DEFAULT_STAGE_STD_MM
-    return _check_stage_std(recorded, "metadata.stage_std_mm")
-
 
 @dataclass(frozen=True)
 class CorrectionParams:
@@ -158,7 +141,7 @@ class CorrectionParams:
             if not isinstance(getattr(self, name), bool):
                 raise GlassgaugeError(f"CorrectionParams.{name}: expected true or false, got {getattr(self, name)!r}")
         if self.stage_sigma_mm is not None:
-            _check_stage_std(self.stage_sigma_mm, "CorrectionParams.stage_sigma_mm")
+            check_stage_std_mm(self.stage_sigma_mm, "CorrectionParams.stage_sigma_mm")
         if not (math.isfinite(self.wiggle_slope_prior) and 0 <= self.wiggle_slope_prior < 1):
             raise GlassgaugeError(
                 f"CorrectionParams.wiggle_slope_prior: expected a value in [0, 1), got {self.wiggle_slope_prior!r}"
@@ -490,66 +473,6 @@ def _correct_drift(work: RecordingPaths, params: CorrectionParams, report: Corre
     report.residual_path_mm["drift"] = float(np.sqrt(drift_resid2))
 
 
-def _reference_planes(work: RecordingPaths) -> list[tuple[F64, float, float]]:
-    """Robust board plane ``(normal, offset, offset's standard error)`` of every reference recording."""
-    planes: list[tuple[F64, float, float]] = []
-    for k in range(len(work.positions)):
-        path = work.mean(k, "reference")
-        ok = np.isfinite(path)
-        if ok.sum() < 100:
-            return []
-        pts = path[ok, None] * work.rays[ok]
-        # The robust fit on every 4th point finds the inliers; one total least squares on all of them refines it.
-        normal, d_mm, w_fit = fit_plane_robust(pts[::4], n_trials=50)
-        res = pts @ normal - d_mm
-        scale = 1.4826 * float(np.median(np.abs(res[::4][w_fit > 0]))) + 1e-9
-        inl = pts[np.abs(res) <= 3.0 * scale]
-        centre = inl.mean(axis=0)
-        normal = np.linalg.svd(np.cov((inl - centre).T))[0][:, 2]
-        normal = normal if normal[2] >= 0 else -normal
-        d_mm = float(normal @ centre)
-        res = inl @ normal - d_mm
-        planes.append((normal, d_mm, float(np.std(res) / math.sqrt(max(len(inl), 1)))))
-    return planes
-
-
-def _correct_stage(work: RecordingPaths, params: CorrectionParams, report: CorrectionReport) -> None:
-    """The stage readings fix the board planes' separation (module docstring, 2.)."""
-    positions = work.positions
-    stages = [pos.stage_mm for pos in positions]
-    stage_resid = 0.0
-    planes = _reference_planes(work) if all(s is not None for s in stages) else []
-    if not planes:
-        report.notes.append("stage readings missing; board-plane separation not constrained")
-    offsets2 = []
-    for k in range(1, len(planes)):
-        (n1, c1, s1), (nk, ck, sk) = planes[0], planes[k]
-        angle = math.degrees(math.acos(min(1.0, abs(float(nk @ n1)))))
-        if angle > 2.0:
-            report.notes.append(
-                f"{positions[k].name}: board plane turned {angle:.1f} deg against position 1; "
-                "stage constraint not applied"
-            )
-            continue
-        # fit_plane_robust orients every normal with n_z >= 0: the offsets compare directly.
-        measured = ck - c1
-        offset = measured - math.copysign(abs(float(stages[k] or 0.0) - float(stages[0] or 0.0)), measured)
-        report.stage_offset_mm[positions[k].name] = offset
-        sig = math.sqrt(2.0 * float(params.stage_sigma_mm or 0.0) ** 2 + s1**2 + sk**2)
-        offsets2.append(sig**2 if params.stage else offset**2 + sig**2)
-        if params.stage:
-            # A drift is a path offset common to the recording: one shift of every path that moves the
-            # plane by -offset on average (a plane translation would bend it by 1 - cos(ray angle)).
-            cos_k = float(np.median((work.rays @ n1)[np.isfinite(work.mean(k, "reference"))]))
-            shift = np.full(work.to_depth.shape, -offset / cos_k)
-            work.add_shift(k, "reference", shift)
-            work.add_shift(k, "object", shift)
-    stage_resid = math.sqrt(max(offsets2)) if offsets2 else 0.0
-    report.applied["stage"] = params.stage and bool(report.stage_offset_mm)
-    report.stage_sigma_mm = stage_resid
-    report.residual_path_mm["stage"] = stage_resid
-
-
 def correct_capture(
     capture: CaptureSet, params: CorrectionParams | None = None, *, base_dir: str | Path | None = None
 ) -> tuple[CaptureSet, CorrectionReport]:
@@ -590,7 +513,7 @@ def correct_capture(
     work = RecordingPaths(capture)
     _correct_amplitude(work, params, report)
     _correct_drift(work, params, report)
-    _correct_stage(work, params, report)
+    correct_stage(work, params, report)
     # The reference's departure from its own board plane is removed in the light paths
     # (``light_paths_from_capture(reference_residual_sigma_px=...)``), against the calibration's plane.
     report.applied["reference_residual"] = params.reference_residual
