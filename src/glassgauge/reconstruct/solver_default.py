@@ -412,7 +412,8 @@ def _surfaces(
     measured = exit_name == "measured"
     v1 = data.rays
     a1, a2, u, ok = geo.back(s, measured, n_group)
-    valid = geo.mask & ok & np.isfinite(s)
+    # A front at zero or negative range is behind the camera: no surface the pixel sees.
+    valid = geo.mask & ok & np.isfinite(s) & (s > 0)
     front_normal = unit(v1 - n * u)
     back_normal = unit(n * u - (data.exit_dir if measured else v1))
     front_normal *= np.where(dot(front_normal, v1) > 0, -1.0, 1.0)[..., None]
