@@ -27,9 +27,10 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy import ndimage
 from scipy.optimize import minimize_scalar
 
@@ -122,6 +123,54 @@ def _coarse_to_fine(
     return s, iterations, fit
 
 
+def _part_targets(s_start: F64, mask: Mask, labels: NDArray[np.int64], target_mm: float) -> list[float]:
+    """Each part's mean front range from the joint start, the parts' pixel-weighted mean held at ``target_mm``.
+
+    No neighbour pair links two parts, so each has its own position mode; the
+    joint start (one quadric in the ray coordinates through every part, at the
+    cue's range) places them relative to each other.
+    """
+    n_parts = int(labels.max())
+    means = np.asarray(ndimage.mean(s_start, labels=np.where(mask, labels, 0), index=np.arange(1, n_parts + 1)))
+    sizes = np.bincount(labels[mask], minlength=n_parts + 1)[1:].astype(np.float64)
+    scale = target_mm * float(sizes.sum()) / float(np.sum(sizes * means))
+    return [float(m * scale) for m in means]
+
+
+def _solve_parts(
+    geo: FrontGeometry, s: F64, s_stride: int, n: float, n_group: float, params: SolverParams,
+    cons: FrontConstraints, strides: list[int],
+) -> tuple[F64, int, FrontFit | None, bool]:
+    """Coarse to fine under a cue on the mean range of the whole mask, one solve per 4-connected part.
+
+    One mean over parts that no pair links leaves every part but one free
+    along its own mode: a small part ran off by hundreds of mm and dragged
+    the others the other way (issue 12). Each part is held at its mean from
+    the joint start instead (:func:`_part_targets`). Returns the front, the
+    iterations, the largest part's last fit and whether every part settled.
+    """
+    labels, n_parts = ndimage.label(geo.mask)
+    if n_parts <= 1 or cons.mode_mask is None or not np.array_equal(cons.mode_mask & geo.mask, geo.mask):
+        s_out, it, fit = _coarse_to_fine(geo, s, s_stride, n, n_group, params, cons, strides)
+        return s_out, it, fit, fit is not None and fit.converged
+    s_full = upsample(s, float(s_stride), geo.mask.shape)
+    targets = _part_targets(s_full, geo.mask, labels, cons.mode_target_mm)
+    out, iterations, fit, settled = np.full(geo.mask.shape, np.nan), 0, None, True
+    largest = int(np.argmax(np.bincount(labels[geo.mask]))) if geo.mask.any() else 1
+    for k, target in enumerate(targets, start=1):
+        part = labels == k
+        g = FrontGeometry(geo.rays, geo.board1, geo.exit_dir, geo.path, geo.cf, part)
+        # Strides at which the part still has pixels to fit; the full grid always.
+        passes = [st for st in strides if st == 1 or int(part[::st, ::st].sum()) >= 16] or [1]
+        c = replace(cons, mode_mask=part, mode_target_mm=target)
+        s_k, it, fit_k = _coarse_to_fine(g, s, s_stride, n, n_group, params, c, passes)
+        out[part] = s_k[part]
+        iterations += it
+        settled = settled and fit_k is not None and fit_k.converged
+        fit = fit_k if k == largest or fit is None else fit
+    return out, iterations, fit, settled
+
+
 def _measured_front(
     data: SmoothedData, cf: PlateSolution, geo: FrontGeometry, cue: PositionCue, n: float, n_group: float,
     params: SolverParams,
@@ -170,16 +219,20 @@ def _measured_front(
         # Determined: the data keep the position; bounded only: hold it at the profile's best.
         if bounded:
             cons = FrontConstraints(mode_mask=mask, mode_target_mm=target_full, mode_std_mm=std)
-    s, iterations, fit = _coarse_to_fine(geo, s, coarse, n, n_group, params, cons, strides)
+    if cue.external:
+        s, iterations, fit, settled = _solve_parts(geo, s, coarse, n, n_group, params, cons, strides)
+    else:
+        s, iterations, fit = _coarse_to_fine(geo, s, coarse, n, n_group, params, cons, strides)
+        settled = fit is not None and fit.converged
     if not cue.external and bounded:
         s = _within(s, mask, ends, target_full)
     if cue.touch_pass:
         s, it, fit = _coarse_to_fine(geo, s, 1, n, n_group, params, cue.constraints(s, mask, params), [1])
-        iterations += it
+        iterations, settled = iterations + it, fit is not None and fit.converged
     if fit is None:  # pragma: no cover - strides is never empty
         raise GlassgaugeError("reconstruction: no solver pass ran")
     return _Front(
-        s, iterations, fit.converged, std, bounded, mode_curvature=fit.mode_curvature, start_spread_mm=spread,
+        s, iterations, settled, std, bounded, mode_curvature=fit.mode_curvature, start_spread_mm=spread,
         thickness_shift_mm=shift, range_mm=None if shift is None else ends,
     )
 
