@@ -15,6 +15,7 @@ from functools import cache
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from glassgauge.camera import Intrinsics
 from glassgauge.capture import CaptureSet
@@ -23,7 +24,8 @@ from glassgauge.patterns import decode_board
 from glassgauge.patterns.spec import BoardPatternSpec
 from glassgauge.pipeline import MeasureParams, choose_indices, measure
 from glassgauge.reconstruct import exit_model, light_paths_from_capture, reconstruct
-from glassgauge.reconstruct.solver_default import _spread
+from glassgauge.reconstruct.result import SolverParams
+from glassgauge.reconstruct.solver_default import _part_targets, _spread
 from glassgauge.simulate import SensorSpec, builtin_scene, simulate_capture
 
 # 4.3 mm per pixel at 650 mm: the 160 mm wedge spans about 37 px, the 110 mm lens about 25 px.
@@ -170,3 +172,50 @@ def test_exit_model_is_the_solvers_choice_before_solving():
         assert exit_model(paths, None) is None
     notes = scored("lens150_nomount").measurement.notes
     assert any("filling is not trusted" in note for note in notes)
+
+
+def _with_true_distance(name: str, seed: int) -> tuple[CaptureSet, Measurement]:
+    """The small capture measured with the true mean front range over the object as the cue (+-1 mm)."""
+    capture = _capture(name, seed)
+    truth = capture.ground_truth
+    assert truth is not None
+    rng = np.linalg.norm(truth.front_mm, axis=-1)
+    obj = np.asarray(truth.masks["object"], dtype=bool) & np.isfinite(rng)
+    solver = SolverParams(position_cue="distance", distance_mm=float(np.mean(rng[obj])), distance_std_mm=1.0)
+    return capture, measure(capture, MeasureParams(solver=solver))
+
+
+def test_wedge_with_a_distance_cue_places_every_part_and_covers_its_error():
+    """A wedge without a mount, a measured distance: every part of the measured surface sits at its range.
+
+    Holes and glare cut the measured pixels into parts that no neighbour pair
+    links, each with its own position mode; one mean over all of them once
+    let a small part run off by 230 mm and pulled the rest 17 mm the other
+    way (seed 3: coverage 0.89, RMSE 1.5 mm). Each part now keeps its mean
+    from the joint start (measured: coverage 0.95, RMSE 0.32 mm, the front
+    within 6.6 mm of the truth everywhere).
+    """
+    capture, result = _with_true_distance("wedge_nomount", seed=3)
+    truth = capture.ground_truth
+    assert truth is not None
+    ok = np.asarray(result.valid, dtype=bool) & np.asarray(truth.masks["object"], dtype=bool)
+    assert ok.sum() > 300
+    front_range = np.linalg.norm(result.reconstruction.front_mm, axis=-1)
+    assert np.max(np.abs(front_range - np.linalg.norm(truth.front_mm, axis=-1))[ok]) < 20.0
+    err = (result.thickness_mm - truth.thickness_mm)[ok]
+    covered = float(np.mean(np.abs(err) <= 1.96 * result.uncertainty_mm[ok]))
+    assert covered >= 0.9 or not result.thickness_determined
+
+
+def test_part_targets_keep_the_cues_mean_and_the_starts_placement():
+    """Each part's target is its start mean scaled so that the pixel-weighted mean is the cue's range."""
+    mask = np.zeros((4, 7), dtype=bool)
+    mask[:, :3] = True
+    mask[1:3, 5:] = True
+    labels, n_parts = ndimage.label(mask)
+    assert n_parts == 2
+    start = np.where(labels == 1, 600.0, 630.0)
+    targets = _part_targets(start, mask, labels, 650.0)
+    sizes = np.array([12.0, 4.0])
+    assert float(np.dot(sizes, targets) / sizes.sum()) == pytest.approx(650.0)
+    assert targets[1] / targets[0] == pytest.approx(630.0 / 600.0)
