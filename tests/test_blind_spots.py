@@ -24,8 +24,9 @@ from glassgauge.patterns import decode_board
 from glassgauge.patterns.spec import BoardPatternSpec
 from glassgauge.pipeline import MeasureParams, choose_indices, measure
 from glassgauge.reconstruct import exit_model, light_paths_from_capture, reconstruct
+from glassgauge.reconstruct.front_parts import part_targets
 from glassgauge.reconstruct.result import SolverParams
-from glassgauge.reconstruct.solver_default import _part_targets, _spread
+from glassgauge.reconstruct.solver_default import _spread
 from glassgauge.simulate import SensorSpec, builtin_scene, simulate_capture
 
 # 4.3 mm per pixel at 650 mm: the 160 mm wedge spans about 37 px, the 110 mm lens about 25 px.
@@ -215,7 +216,7 @@ def test_part_targets_keep_the_cues_mean_and_the_starts_placement():
     labels, n_parts = ndimage.label(mask)
     assert n_parts == 2
     start = np.where(labels == 1, 600.0, 630.0)
-    targets = _part_targets(start, mask, labels, 650.0)
+    targets = part_targets(start, mask, labels, 650.0)
     sizes = np.array([12.0, 4.0])
     assert float(np.dot(sizes, targets) / sizes.sum()) == pytest.approx(650.0)
     assert targets[1] / targets[0] == pytest.approx(630.0 / 600.0)

@@ -13,7 +13,8 @@
 4. The front surface under a position cue (:mod:`.cues`): for a parallel
    exit the integrated front ``s = c s_hat`` with ``c`` from the cue; for a
    measured exit Levenberg-Marquardt on both surfaces' normal consistency
-   (:mod:`.front`), coarse to fine, with the cue's constraint on the mode.
+   (:mod:`.front`), coarse to fine, with the cue's constraint on the mode
+   (a distance: per part that no neighbour pair links, :mod:`.front_parts`).
    Without an external cue the energy's profile along the mode gives the
    position and its standard deviation (:func:`profile_position`), bounded
    by the physically possible range (front ahead of the camera, back before
@@ -27,10 +28,9 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy import ndimage
 from scipy.optimize import minimize_scalar
 
@@ -40,12 +40,12 @@ from glassgauge.reconstruct.closed_form import PlateSolution, plate_closed_form_
 from glassgauge.reconstruct.cues import PositionCue, choose_cue
 from glassgauge.reconstruct.front import (
     FrontConstraints,
-    FrontFit,
     FrontGeometry,
     gauss_newton,
     initial_front,
     upsample,
 )
+from glassgauge.reconstruct.front_parts import coarse_to_fine, solve_parts, strides_for
 from glassgauge.reconstruct.masking import clean_mask
 from glassgauge.reconstruct.paths import LightPaths, solve_exit_distance
 from glassgauge.reconstruct.result import ExitName, Reconstruction, SolverParams
@@ -87,6 +87,7 @@ class _Front:
     start_spread_mm: float = float("inf")
     thickness_shift_mm: F64 | None = None
     range_mm: tuple[float, float] | None = None
+    part_offset_mm: F64 | None = None
 
 
 def _parallel_front(data: SmoothedData, cf: PlateSolution, mask: Mask, cue: PositionCue) -> _Front:
@@ -96,79 +97,6 @@ def _parallel_front(data: SmoothedData, cf: PlateSolution, mask: Mask, cue: Posi
     nominal = 0.5 * (float(np.median(data.board_range_mm[mask])) - float(np.median(cf.inglass_mm[mask])))
     s = cue.scale(s_hat, mask, nominal) * s_hat
     return _Front(s, 1, True, cue.std_mm if cue.external else float("nan"), not cue.external)
-
-
-def _strides(shape: tuple[int, int], levels: int) -> tuple[int, list[int]]:
-    coarse = max(1, shape[1] // 24)
-    strides = sorted({coarse, *[max(1, coarse // 2**k) for k in range(1, levels)], 1}, reverse=True)
-    return coarse, strides
-
-
-def _coarse_to_fine(
-    geo: FrontGeometry, s: F64, s_stride: int, n: float, n_group: float, params: SolverParams,
-    cons: FrontConstraints, passes: list[int],
-) -> tuple[F64, int, FrontFit | None]:
-    """Levenberg-Marquardt over the strides in ``passes`` (coarse first), upsampling in between."""
-    iterations, fit = 0, None
-    for stride in passes:
-        g = geo.stride(stride)
-        if stride != s_stride:
-            s = upsample(s, s_stride / stride, g.mask.shape)
-        fit = gauss_newton(
-            g, s, n, n_group, iterations=params.iterations if stride == 1 else 8, tol=params.tol,
-            constraints=cons.stride(stride),
-        )
-        s, s_stride = fit.s, stride
-        iterations += fit.iterations
-    return s, iterations, fit
-
-
-def _part_targets(s_start: F64, mask: Mask, labels: NDArray[np.int64], target_mm: float) -> list[float]:
-    """Each part's mean front range from the joint start, the parts' pixel-weighted mean held at ``target_mm``.
-
-    No neighbour pair links two parts, so each has its own position mode; the
-    joint start (one quadric in the ray coordinates through every part, at the
-    cue's range) places them relative to each other.
-    """
-    n_parts = int(labels.max())
-    means = np.asarray(ndimage.mean(s_start, labels=np.where(mask, labels, 0), index=np.arange(1, n_parts + 1)))
-    sizes = np.bincount(labels[mask], minlength=n_parts + 1)[1:].astype(np.float64)
-    scale = target_mm * float(sizes.sum()) / float(np.sum(sizes * means))
-    return [float(m * scale) for m in means]
-
-
-def _solve_parts(
-    geo: FrontGeometry, s: F64, s_stride: int, n: float, n_group: float, params: SolverParams,
-    cons: FrontConstraints, strides: list[int],
-) -> tuple[F64, int, FrontFit | None, bool]:
-    """Coarse to fine under a cue on the mean range of the whole mask, one solve per 4-connected part.
-
-    One mean over parts that no pair links leaves every part but one free
-    along its own mode: a small part ran off by hundreds of mm and dragged
-    the others the other way (issue 12). Each part is held at its mean from
-    the joint start instead (:func:`_part_targets`). Returns the front, the
-    iterations, the largest part's last fit and whether every part settled.
-    """
-    labels, n_parts = ndimage.label(geo.mask)
-    if n_parts <= 1 or cons.mode_mask is None or not np.array_equal(cons.mode_mask & geo.mask, geo.mask):
-        s_out, it, fit = _coarse_to_fine(geo, s, s_stride, n, n_group, params, cons, strides)
-        return s_out, it, fit, fit is not None and fit.converged
-    s_full = upsample(s, float(s_stride), geo.mask.shape)
-    targets = _part_targets(s_full, geo.mask, labels, cons.mode_target_mm)
-    out, iterations, fit, settled = np.full(geo.mask.shape, np.nan), 0, None, True
-    largest = int(np.argmax(np.bincount(labels[geo.mask]))) if geo.mask.any() else 1
-    for k, target in enumerate(targets, start=1):
-        part = labels == k
-        g = FrontGeometry(geo.rays, geo.board1, geo.exit_dir, geo.path, geo.cf, part)
-        # Strides at which the part still has pixels to fit; the full grid always.
-        passes = [st for st in strides if st == 1 or int(part[::st, ::st].sum()) >= 16] or [1]
-        c = replace(cons, mode_mask=part, mode_target_mm=target)
-        s_k, it, fit_k = _coarse_to_fine(g, s, s_stride, n, n_group, params, c, passes)
-        out[part] = s_k[part]
-        iterations += it
-        settled = settled and fit_k is not None and fit_k.converged
-        fit = fit_k if k == largest or fit is None else fit
-    return out, iterations, fit, settled
 
 
 def _measured_front(
@@ -182,7 +110,7 @@ def _measured_front(
             f"reconstruction: {int(mask.sum())} clean pixel(s) through the object; the measured-exit model "
             "needs a surface of at least 4 neighbouring pixels (a larger object or a smaller window)"
         )
-    coarse, strides = _strides(mask.shape, params.levels)
+    coarse, strides = strides_for(mask.shape, params.levels)
     while coarse > 1 and int(mask[::coarse, ::coarse].sum()) < 16:
         # A small object: a finer start grid, so that the start has pixels to fit.
         coarse //= 2
@@ -194,7 +122,7 @@ def _measured_front(
         start_range_mm=start_range, start_normal=start_normal,
     )
     std, bounded, shift, ends = cue.std_mm, False, None, (float("nan"), float("nan"))
-    cons, target_full = FrontConstraints(), float("nan")
+    cons, target_full, offset = FrontConstraints(), float("nan"), None
     if cue.external:
         cons = cue.constraints(None, mask, params)
     else:
@@ -220,20 +148,20 @@ def _measured_front(
         if bounded:
             cons = FrontConstraints(mode_mask=mask, mode_target_mm=target_full, mode_std_mm=std)
     if cue.external:
-        s, iterations, fit, settled = _solve_parts(geo, s, coarse, n, n_group, params, cons, strides)
+        s, iterations, fit, settled, offset = solve_parts(geo, s, coarse, n, n_group, params, cons, strides)
     else:
-        s, iterations, fit = _coarse_to_fine(geo, s, coarse, n, n_group, params, cons, strides)
+        s, iterations, fit = coarse_to_fine(geo, s, coarse, n, n_group, params, cons, strides)
         settled = fit is not None and fit.converged
     if not cue.external and bounded:
         s = _within(s, mask, ends, target_full)
     if cue.touch_pass:
-        s, it, fit = _coarse_to_fine(geo, s, 1, n, n_group, params, cue.constraints(s, mask, params), [1])
+        s, it, fit = coarse_to_fine(geo, s, 1, n, n_group, params, cue.constraints(s, mask, params), [1])
         iterations, settled = iterations + it, fit is not None and fit.converged
     if fit is None:  # pragma: no cover - strides is never empty
         raise GlassgaugeError("reconstruction: no solver pass ran")
     return _Front(
         s, iterations, settled, std, bounded, mode_curvature=fit.mode_curvature, start_spread_mm=spread,
-        thickness_shift_mm=shift, range_mm=None if shift is None else ends,
+        thickness_shift_mm=shift, range_mm=None if shift is None else ends, part_offset_mm=offset,
     )
 
 
@@ -436,13 +364,17 @@ def _measured_thickness(s: F64, data: SmoothedData, mask: Mask, n: float, n_grou
 def position_thickness_sigma(
     s: F64, data: SmoothedData, mask: Mask, n: float, n_group: float, std_mm: float,
     *, ends_mm: tuple[float, float] | None = None, bounded: bool = False, reference_mm: F64 | None = None,
+    part_offset_mm: F64 | None = None,
 ) -> F64:
     """Thickness uncertainty from the position mode's own uncertainty (measured exit).
 
     The mode scales every range, ``s -> s m / mean(s)``; the measured model's
     thickness at the interval's ends (``mean(s) +- std_mm``, or ``ends_mm``)
     gives the sigma as in :func:`_spread`, about ``reference_mm`` (the
-    thickness reported; default the measured model's at ``s``).
+    thickness reported; default the measured model's at ``s``). A part that
+    only the joint start places (``part_offset_mm``, :func:`.front_parts.solve_parts`)
+    moves by ``sqrt(std_mm^2 + offset^2)`` instead: its offset from the cue
+    is the start's extrapolation, not a measurement.
     """
     sel = mask & np.isfinite(s)
     if not sel.any():
@@ -451,9 +383,12 @@ def position_thickness_sigma(
     if ends_mm is None:
         if not np.isfinite(std_mm) or std_mm <= 0:
             return np.zeros(s.shape)
-        ends_mm = (max(mean - std_mm, 1e-3), mean + std_mm)
-    t_lo = _measured_thickness(s * (ends_mm[0] / mean), data, mask, n, n_group)
-    t_hi = _measured_thickness(s * (ends_mm[1] / mean), data, mask, n, n_group)
+        std_px = std_mm if part_offset_mm is None else np.hypot(std_mm, np.nan_to_num(part_offset_mm))
+        lo, hi = np.maximum(mean - std_px, 1e-3) / mean, (mean + std_px) / mean
+    else:
+        lo, hi = ends_mm[0] / mean, ends_mm[1] / mean
+    t_lo = _measured_thickness(s * lo, data, mask, n, n_group)
+    t_hi = _measured_thickness(s * hi, data, mask, n, n_group)
     t_0 = _measured_thickness(s, data, mask, n, n_group) if reference_mm is None else reference_mm
     return _spread(t_lo, t_0, t_hi, bounded)
 
@@ -570,7 +505,8 @@ def solve_default(
     pos_sigma = np.zeros(sigma.shape)
     if exit_name == "measured":
         pos_sigma = position_thickness_sigma(
-            front.s, data, valid, n, n_group, front.position_std_mm, ends_mm=front.range_mm, bounded=front.bounded
+            front.s, data, valid, n, n_group, front.position_std_mm, ends_mm=front.range_mm, bounded=front.bounded,
+            part_offset_mm=front.part_offset_mm,
         )
         if front.thickness_shift_mm is not None:
             # The larger of the re-solved (coarse) and the scaled (full grid) shift.
