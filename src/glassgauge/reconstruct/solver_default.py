@@ -13,7 +13,8 @@
 4. The front surface under a position cue (:mod:`.cues`): for a parallel
    exit the integrated front ``s = c s_hat`` with ``c`` from the cue; for a
    measured exit Levenberg-Marquardt on both surfaces' normal consistency
-   (:mod:`.front`), coarse to fine, with the cue's constraint on the mode.
+   (:mod:`.front`), coarse to fine, with the cue's constraint on the mode
+   (a distance: per part that no neighbour pair links, :mod:`.front_parts`).
    Without an external cue the energy's profile along the mode gives the
    position and its standard deviation (:func:`profile_position`), bounded
    by the physically possible range (front ahead of the camera, back before
@@ -39,12 +40,12 @@ from glassgauge.reconstruct.closed_form import PlateSolution, plate_closed_form_
 from glassgauge.reconstruct.cues import PositionCue, choose_cue
 from glassgauge.reconstruct.front import (
     FrontConstraints,
-    FrontFit,
     FrontGeometry,
     gauss_newton,
     initial_front,
     upsample,
 )
+from glassgauge.reconstruct.front_parts import coarse_to_fine, solve_parts, strides_for
 from glassgauge.reconstruct.masking import clean_mask
 from glassgauge.reconstruct.paths import LightPaths, solve_exit_distance
 from glassgauge.reconstruct.result import ExitName, Reconstruction, SolverParams
@@ -86,6 +87,7 @@ class _Front:
     start_spread_mm: float = float("inf")
     thickness_shift_mm: F64 | None = None
     range_mm: tuple[float, float] | None = None
+    part_offset_mm: F64 | None = None
 
 
 def _parallel_front(data: SmoothedData, cf: PlateSolution, mask: Mask, cue: PositionCue) -> _Front:
@@ -95,31 +97,6 @@ def _parallel_front(data: SmoothedData, cf: PlateSolution, mask: Mask, cue: Posi
     nominal = 0.5 * (float(np.median(data.board_range_mm[mask])) - float(np.median(cf.inglass_mm[mask])))
     s = cue.scale(s_hat, mask, nominal) * s_hat
     return _Front(s, 1, True, cue.std_mm if cue.external else float("nan"), not cue.external)
-
-
-def _strides(shape: tuple[int, int], levels: int) -> tuple[int, list[int]]:
-    coarse = max(1, shape[1] // 24)
-    strides = sorted({coarse, *[max(1, coarse // 2**k) for k in range(1, levels)], 1}, reverse=True)
-    return coarse, strides
-
-
-def _coarse_to_fine(
-    geo: FrontGeometry, s: F64, s_stride: int, n: float, n_group: float, params: SolverParams,
-    cons: FrontConstraints, passes: list[int],
-) -> tuple[F64, int, FrontFit | None]:
-    """Levenberg-Marquardt over the strides in ``passes`` (coarse first), upsampling in between."""
-    iterations, fit = 0, None
-    for stride in passes:
-        g = geo.stride(stride)
-        if stride != s_stride:
-            s = upsample(s, s_stride / stride, g.mask.shape)
-        fit = gauss_newton(
-            g, s, n, n_group, iterations=params.iterations if stride == 1 else 8, tol=params.tol,
-            constraints=cons.stride(stride),
-        )
-        s, s_stride = fit.s, stride
-        iterations += fit.iterations
-    return s, iterations, fit
 
 
 def _measured_front(
@@ -133,7 +110,7 @@ def _measured_front(
             f"reconstruction: {int(mask.sum())} clean pixel(s) through the object; the measured-exit model "
             "needs a surface of at least 4 neighbouring pixels (a larger object or a smaller window)"
         )
-    coarse, strides = _strides(mask.shape, params.levels)
+    coarse, strides = strides_for(mask.shape, params.levels)
     while coarse > 1 and int(mask[::coarse, ::coarse].sum()) < 16:
         # A small object: a finer start grid, so that the start has pixels to fit.
         coarse //= 2
@@ -145,7 +122,7 @@ def _measured_front(
         start_range_mm=start_range, start_normal=start_normal,
     )
     std, bounded, shift, ends = cue.std_mm, False, None, (float("nan"), float("nan"))
-    cons, target_full = FrontConstraints(), float("nan")
+    cons, target_full, offset = FrontConstraints(), float("nan"), None
     if cue.external:
         cons = cue.constraints(None, mask, params)
     else:
@@ -170,17 +147,21 @@ def _measured_front(
         # Determined: the data keep the position; bounded only: hold it at the profile's best.
         if bounded:
             cons = FrontConstraints(mode_mask=mask, mode_target_mm=target_full, mode_std_mm=std)
-    s, iterations, fit = _coarse_to_fine(geo, s, coarse, n, n_group, params, cons, strides)
+    if cue.external:
+        s, iterations, fit, settled, offset = solve_parts(geo, s, coarse, n, n_group, params, cons, strides)
+    else:
+        s, iterations, fit = coarse_to_fine(geo, s, coarse, n, n_group, params, cons, strides)
+        settled = fit is not None and fit.converged
     if not cue.external and bounded:
         s = _within(s, mask, ends, target_full)
     if cue.touch_pass:
-        s, it, fit = _coarse_to_fine(geo, s, 1, n, n_group, params, cue.constraints(s, mask, params), [1])
-        iterations += it
+        s, it, fit = coarse_to_fine(geo, s, 1, n, n_group, params, cue.constraints(s, mask, params), [1])
+        iterations, settled = iterations + it, fit is not None and fit.converged
     if fit is None:  # pragma: no cover - strides is never empty
         raise GlassgaugeError("reconstruction: no solver pass ran")
     return _Front(
-        s, iterations, fit.converged, std, bounded, mode_curvature=fit.mode_curvature, start_spread_mm=spread,
-        thickness_shift_mm=shift, range_mm=None if shift is None else ends,
+        s, iterations, settled, std, bounded, mode_curvature=fit.mode_curvature, start_spread_mm=spread,
+        thickness_shift_mm=shift, range_mm=None if shift is None else ends, part_offset_mm=offset,
     )
 
 
@@ -383,13 +364,17 @@ def _measured_thickness(s: F64, data: SmoothedData, mask: Mask, n: float, n_grou
 def position_thickness_sigma(
     s: F64, data: SmoothedData, mask: Mask, n: float, n_group: float, std_mm: float,
     *, ends_mm: tuple[float, float] | None = None, bounded: bool = False, reference_mm: F64 | None = None,
+    part_offset_mm: F64 | None = None,
 ) -> F64:
     """Thickness uncertainty from the position mode's own uncertainty (measured exit).
 
     The mode scales every range, ``s -> s m / mean(s)``; the measured model's
     thickness at the interval's ends (``mean(s) +- std_mm``, or ``ends_mm``)
     gives the sigma as in :func:`_spread`, about ``reference_mm`` (the
-    thickness reported; default the measured model's at ``s``).
+    thickness reported; default the measured model's at ``s``). A part that
+    only the joint start places (``part_offset_mm``, :func:`.front_parts.solve_parts`)
+    moves by ``sqrt(std_mm^2 + offset^2)`` instead: its offset from the cue
+    is the start's extrapolation, not a measurement.
     """
     sel = mask & np.isfinite(s)
     if not sel.any():
@@ -398,9 +383,12 @@ def position_thickness_sigma(
     if ends_mm is None:
         if not np.isfinite(std_mm) or std_mm <= 0:
             return np.zeros(s.shape)
-        ends_mm = (max(mean - std_mm, 1e-3), mean + std_mm)
-    t_lo = _measured_thickness(s * (ends_mm[0] / mean), data, mask, n, n_group)
-    t_hi = _measured_thickness(s * (ends_mm[1] / mean), data, mask, n, n_group)
+        std_px = std_mm if part_offset_mm is None else np.hypot(std_mm, np.nan_to_num(part_offset_mm))
+        lo, hi = np.maximum(mean - std_px, 1e-3) / mean, (mean + std_px) / mean
+    else:
+        lo, hi = ends_mm[0] / mean, ends_mm[1] / mean
+    t_lo = _measured_thickness(s * lo, data, mask, n, n_group)
+    t_hi = _measured_thickness(s * hi, data, mask, n, n_group)
     t_0 = _measured_thickness(s, data, mask, n, n_group) if reference_mm is None else reference_mm
     return _spread(t_lo, t_0, t_hi, bounded)
 
@@ -518,7 +506,8 @@ def solve_default(
     pos_sigma = np.zeros(sigma.shape)
     if exit_name == "measured":
         pos_sigma = position_thickness_sigma(
-            front.s, data, valid, n, n_group, front.position_std_mm, ends_mm=front.range_mm, bounded=front.bounded
+            front.s, data, valid, n, n_group, front.position_std_mm, ends_mm=front.range_mm, bounded=front.bounded,
+            part_offset_mm=front.part_offset_mm,
         )
         if front.thickness_shift_mm is not None:
             # The larger of the re-solved (coarse) and the scaled (full grid) shift.
