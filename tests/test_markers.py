@@ -19,8 +19,9 @@ from glassgauge.metrics import coverage
 from glassgauge.patterns.spec import BoardPatternSpec
 from glassgauge.pipeline import MeasureParams, measure
 from glassgauge.reconstruct import SolverParams, detect_markers, light_paths_from_capture
-from glassgauge.reconstruct.cues import _marker_range
+from glassgauge.reconstruct.cues import DistanceCue, MarkerCue, _marker_range
 from glassgauge.reconstruct.opaque import unmix_marker_paths
+from glassgauge.reconstruct.solver_default import _determination, _Front
 from glassgauge.simulate import SensorSpec, builtin_scene, simulate_capture
 from glassgauge.simulate.mount import MarkerSpec
 
@@ -161,3 +162,18 @@ def test_markers_place_a_simulated_plate_and_the_interval_covers_the_truth():
     region = truth.masks["object"] & m.valid
     assert region.sum() > 200
     assert coverage(m.thickness_mm, truth.thickness_mm, m.uncertainty_mm, 0.95, mask=region) >= 0.9
+
+
+def test_an_unsettled_marker_solve_of_a_measured_exit_is_not_determined():
+    """Markers hold a curved front at a few points; unsettled, its thickness is not claimed (a distance's is)."""
+    valid = np.ones((4, 5), dtype=bool)
+    pos_sigma = np.full(valid.shape, 0.01)
+    params = SolverParams()
+    for converged in (True, False):
+        front = _Front(s=np.full(valid.shape, 650.0), iterations=8, converged=converged, position_std_mm=0.3,
+                       bounded=False)
+        markers = _determination(front, MarkerCue(), "measured", pos_sigma, valid, params)
+        distance = _determination(front, DistanceCue(distance_mm=650.0), "measured", pos_sigma, valid, params)
+        parallel = _determination(front, MarkerCue(), "parallel", pos_sigma, valid, params)
+        assert markers[3] is converged and distance[3] and parallel[3]
+        assert converged or "did not settle" in markers[4]
