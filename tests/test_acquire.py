@@ -359,3 +359,21 @@ def test_cli_refuses_unattended_runs_that_need_a_person(tmp_path: Path, capsys):
     assert code == EXIT_BAD_INPUT and "--yes needs a stage that moves by itself" in capsys.readouterr().err
     code = main(["acquire", "--device", "k4a", "--stage", "gcode", "--out", str(tmp_path / "x")])
     assert code == EXIT_BAD_INPUT and "needs --port" in capsys.readouterr().err
+
+
+def test_cli_acquire_records_the_front_distance_and_the_stage_accuracy(tmp_path: Path, capsys):
+    scene_file = tmp_path / "small.json"
+    scene_file.write_text(small_scene().to_json())
+    base = ["acquire", "--device", "sim", "--scene", str(scene_file), "--quiet"]
+    for bad, option in ((["--front-distance-mm", "-1"], "--front-distance-mm"),
+                        (["--front-distance-std-mm", "5"], "--front-distance-mm too"),
+                        (["--stage-std-mm", "nan"], "--stage-std-mm")):
+        code = main([*base, "--out", str(tmp_path / "bad"), *bad])
+        assert code == EXIT_BAD_INPUT and option in capsys.readouterr().err
+        assert not (tmp_path / "bad").exists()
+    out = tmp_path / "cap"
+    code = main([*base, "--out", str(out), "--front-distance-mm", "652", "--front-distance-std-mm", "20",
+                 "--stage-std-mm", "0.3"])
+    assert code == 0, capsys.readouterr().err
+    meta = read_capture(out).metadata
+    assert (meta["front_distance_mm"], meta["front_distance_std_mm"], meta["stage_std_mm"]) == (652.0, 20.0, 0.3)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 from glassgauge.acquire import (
@@ -74,6 +75,13 @@ def register(subparsers: Subparsers) -> None:
     parser.add_argument("--object", dest="object_desc", help="what is measured (metadata)")
     parser.add_argument("--notes", help="free-text notes (metadata)")
     parser.add_argument("--nominal-mm", type=float, help="nominal thickness, mm (metadata, used by measure)")
+    parser.add_argument("--front-distance-mm", type=float, metavar="MM",
+                        help="measured range of the object's front surface from the camera, mm (metadata; fixes the "
+                        "object's distance where no mount or markers do: a rough one will do)")
+    parser.add_argument("--front-distance-std-mm", type=float, metavar="MM",
+                        help="standard uncertainty of --front-distance-mm, mm (e.g. 20 for a tape measure)")
+    parser.add_argument("--stage-std-mm", type=float, metavar="MM",
+                        help="standard uncertainty of the stage readings, mm (metadata; default at measure: 0.02 mm)")
     parser.add_argument("--mount", choices=("none", "frame", "plinth"), help="opaque holder in view "
                         "(metadata.mount.kind; 'frame': its front face is in the plane of the plate's front)")
     parser.add_argument("--intrinsics", type=Path, help="calibrated intrinsics JSON (glassgauge calibrate-camera) "
@@ -137,6 +145,17 @@ def _metadata(args: argparse.Namespace) -> dict[str, object]:
                        ("nominal_thickness_mm", args.nominal_mm)):
         if value is not None:
             meta[key] = value
+    for key, value, hi in (("front_distance_mm", args.front_distance_mm, 20000.0),
+                           ("front_distance_std_mm", args.front_distance_std_mm, 1000.0),
+                           ("stage_std_mm", args.stage_std_mm, 50.0)):
+        if value is None:
+            continue
+        if not (math.isfinite(value) and 0 < value <= hi):
+            option = "--" + key.replace("_", "-")
+            raise GlassgaugeError(f"{option}: expected a positive number of mm up to {hi:g}, got {value!r}")
+        meta[key] = float(value)
+    if args.front_distance_std_mm is not None and args.front_distance_mm is None:
+        raise GlassgaugeError("--front-distance-std-mm: give --front-distance-mm too")
     if args.mount is not None:
         meta["mount"] = {"kind": args.mount, "front_face_coplanar_with_object_front": args.mount == "frame"}
     return meta
