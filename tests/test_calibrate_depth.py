@@ -17,7 +17,13 @@ from glassgauge.capture import CaptureSet, write_capture
 from glassgauge.errors import GlassgaugeError
 from glassgauge.patterns.spec import BoardPatternSpec
 from glassgauge.reconstruct.depth import depth_stack_to_path
-from glassgauge.reconstruct.depth_curve import DepthCurve, fit_depth_curve, read_depth_curve, write_depth_curve
+from glassgauge.reconstruct.depth_curve import (
+    DepthCurve,
+    fit_depth_curve,
+    mixed_outline_pixels,
+    read_depth_curve,
+    write_depth_curve,
+)
 from glassgauge.simulate import SensorSpec, builtin_scene, simulate_capture
 from glassgauge.simulate.sensor_errors import sweep_scene
 
@@ -97,3 +103,17 @@ def test_calibrate_depth_command(tmp_path: Path):
         [*cmd[:4], str(tmp_path / "missing"), "--out", str(tmp_path / "x.json")], capture_output=True, text=True
     )
     assert bad.returncode == 2
+
+
+def test_mixed_outline_pixels_are_the_ones_off_the_board_plane():
+    rays = pixel_rays(CAMERA)
+    # A flat board at 900 mm along z with a slow wiggle-like bend and noise; a rectangle of the image.
+    z = 900.0 + 0.5 * np.sin(np.arange(CAMERA.width) / 20.0)[None, :]
+    path = z / rays[..., 2] + np.random.default_rng(0).normal(0.0, 0.05, rays.shape[:2])
+    path[:10], path[:, :12] = np.nan, np.nan
+    assert not mixed_outline_pixels(path, rays).any()
+    mixed = path.copy()
+    # Outline pixels whose footprint also sees the wall 400 mm behind: 10 % of it in the mix.
+    mixed[10, 40:60] += 40.0
+    flagged = mixed_outline_pixels(mixed, rays)
+    assert flagged[10, 40:60].all() and flagged.sum() == 20

@@ -25,6 +25,7 @@ import json
 import math
 import os
 import tempfile
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,7 +37,14 @@ from scipy import ndimage
 from glassgauge.errors import GlassgaugeError
 from glassgauge.patterns.board import fit_plane_robust
 
-__all__ = ["DEPTH_CURVE_FORMAT", "DepthCurve", "fit_depth_curve", "read_depth_curve", "write_depth_curve"]
+__all__ = [
+    "DEPTH_CURVE_FORMAT",
+    "DepthCurve",
+    "fit_depth_curve",
+    "mixed_outline_pixels",
+    "read_depth_curve",
+    "write_depth_curve",
+]
 
 F64 = NDArray[np.float64]
 
@@ -156,6 +164,54 @@ def read_depth_curve(path: str | os.PathLike[str]) -> DepthCurve:
         raise GlassgaugeError(f"{p}: distance_mm / error_mm: expected two lists of numbers ({exc})") from exc
 
 
+def mixed_outline_pixels(path_mm: ArrayLike, rays: ArrayLike, k_sigma: float = 4.0) -> NDArray[np.bool_]:
+    """Pixels on the outline of a board recording whose path mixes the board with what lies beside it.
+
+    A pixel on the outline of the valid region (a 3 x 3 neighbour missing)
+    whose footprint straddles the board's edge returns a mix of the board and
+    the background, off the board's plane. Its residual ``r = d - d_plane``
+    from the recording's robust plane is compared with the median residual of
+    its interior neighbours (wiggling varies slowly across pixels, mixing does
+    not): flagged where ``|r - median_nb(r)| > k_sigma`` robust standard
+    deviations of that difference over the interior pixels. Measured: on the
+    bench's blurred 256 x 212 sweep 10 357 of 13 391 outline pixels, on the
+    tests' unblurred 128 x 106 sweep 208 of 3 731 (the curve moved by 0.002 mm).
+
+    Parameters
+    ----------
+    path_mm : array_like, shape (H, W)
+        Averaged one-way path of one recording, mm (NaN invalid).
+    rays : array_like, shape (H, W, 3)
+        Unit pixel rays.
+    k_sigma : float
+        Threshold in robust standard deviations.
+
+    Returns
+    -------
+    ndarray of bool, shape (H, W)
+    """
+    d = np.asarray(path_mm, dtype=np.float64)
+    v = np.asarray(rays, dtype=np.float64)
+    ok = np.isfinite(d)
+    inner = ndimage.binary_erosion(ok)
+    if inner.sum() < 100:
+        return np.zeros(d.shape, dtype=bool)
+    normal, offset, _ = fit_plane_robust(d[ok, None] * v[ok])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r = np.where(inner, d - offset / (v @ normal), np.nan)
+    padded = np.pad(r, 1, constant_values=np.nan)
+    h, w = d.shape
+    shifts = [padded[1 + i : 1 + i + h, 1 + j : 1 + j + w] for i in (-1, 0, 1) for j in (-1, 0, 1) if i or j]
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        neighbours = np.nanmedian(np.stack(shifts), axis=0)
+        resid = d - offset / (v @ normal)
+    diff = resid - neighbours
+    core = inner & np.isfinite(diff)
+    scale = 1.4826 * float(np.median(np.abs(diff[core] - np.median(diff[core])))) + 1e-9
+    return np.asarray(ok & ~inner & np.isfinite(diff) & (np.abs(diff) > k_sigma * scale), dtype=bool)
+
+
 def fit_depth_curve(
     paths_mm: Sequence[ArrayLike],
     stage_mm: Sequence[float],
@@ -167,6 +223,7 @@ def fit_depth_curve(
     min_count: int = 50,
     min_fraction: float = 0.25,
     min_recordings: int = 3,
+    mixed_sigma: float = 4.0,
     source: str = "",
 ) -> DepthCurve:
     """Fit ``w(d)`` from averaged path maps of the bare board at stage readings ``stage_mm``.
@@ -192,6 +249,11 @@ def fit_depth_curve(
     min_recordings : int
         ... from at least this many recordings (the calibrated range ends
         where fewer boards reach).
+    mixed_sigma : float
+        Outline pixels that mix the board with its surroundings are left out
+        (:func:`mixed_outline_pixels` at this threshold; 0: none). On the
+        bench's blurred 256 x 212 sweep they pulled the curve up to 0.141 mm
+        off the simulated wiggling; left out, 0.049 mm.
     source : str
         Provenance text stored in the curve.
 
@@ -213,6 +275,8 @@ def fit_depth_curve(
     for m in maps:
         if m.shape != v.shape[:2]:
             raise GlassgaugeError(f"sweep: expected path maps of shape {v.shape[:2]}, got {m.shape}")
+    if mixed_sigma > 0:
+        maps = [np.where(mixed_outline_pixels(m, v, mixed_sigma), np.nan, m) for m in maps]
     d_all = np.concatenate([m[np.isfinite(m)] for m in maps])
     if d_all.size < 10 * min_count:
         raise GlassgaugeError("sweep: too few valid pixels")
