@@ -20,9 +20,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from glassgauge.capture import CaptureSet
-from glassgauge.errors import GlassgaugeError
 from glassgauge.patterns.board import fit_plane_robust
 from glassgauge.reconstruct.recordings import RecordingPaths
+from glassgauge.validation import number_in_range
 
 if TYPE_CHECKING:
     from glassgauge.reconstruct.corrections import CorrectionParams, CorrectionReport
@@ -38,11 +38,7 @@ DEFAULT_STAGE_STD_MM = 0.02
 
 def check_stage_std_mm(value: object, name: str) -> float:
     """``value`` as a stage reading's standard uncertainty: a finite number of mm in 0..50."""
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise GlassgaugeError(f"{name}: expected a number of mm, got {value!r}")
-    if not 0 <= value <= 50:
-        raise GlassgaugeError(f"{name}: expected a standard uncertainty of 0-50 mm, got {value!r}")
-    return float(value)
+    return number_in_range(value, name, 0.0, 50.0, expected="a standard uncertainty of 0-50 mm")
 
 
 def stage_std_mm(capture: CaptureSet, params: CorrectionParams) -> float:
