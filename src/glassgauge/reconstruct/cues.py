@@ -90,6 +90,11 @@ class PositionCue:
         """Whether the last pass re-pins the pixels touching the cue's plane (mount)."""
         return False
 
+    @property
+    def needs_settled_front(self) -> bool:
+        """Whether a measured-exit front that did not settle under this cue leaves the thickness undetermined."""
+        return False
+
 
 @dataclass(frozen=True)
 class DataCue(PositionCue):
@@ -216,6 +221,11 @@ class MarkerCue(PositionCue):
     @property
     def touch_pass(self) -> bool:
         # A second pass carries the ring's front to the markers' centres (curved or tilted fronts).
+        return True
+
+    @property
+    def needs_settled_front(self) -> bool:
+        # A curved front held at a few points: unsettled solves covered 0.68-0.74 of their error (docs/solver.md).
         return True
 
 

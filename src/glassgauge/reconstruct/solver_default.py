@@ -457,8 +457,7 @@ def _determination(
     lost = int((valid & ~np.isfinite(pos_sigma)).sum())
     if exit_name == "measured" and (moved > params.thickness_tol_mm or lost > 0.5 * max(int(valid.sum()), 1)):
         return source, determined, std, False, not_determined_reason(std, moved)
-    if exit_name == "measured" and cue.source == "markers" and not front.converged:
-        # Measured (docs/solver.md): an unsettled marker solve on a lens or meniscus covered 0.68-0.74 of its error.
+    if exit_name == "measured" and cue.needs_settled_front and not front.converged:
         return source, determined, std, False, (
             "the front surface did not settle under the markers' ranges (a curved front held at a few points); "
             "give a measured front distance (--front-distance-mm) or spread more markers over the glass"
