@@ -61,6 +61,7 @@ from glassgauge.reconstruct.fill import UNTRUSTED_FILL_NOTE, FillDecision, choos
 from glassgauge.reconstruct.holes import SPECULAR_DILATE_PX_AT_512, find_holes, glare_mask, white_ir
 from glassgauge.reconstruct.index import IndexChoice, choose_indices, index_term
 from glassgauge.reconstruct.multipath import correct_multipath
+from glassgauge.reconstruct.multipath_profile import gap_determination
 from glassgauge.reconstruct.smoothing import SmoothedData
 from glassgauge.reconstruct.wiggle import WiggleEvidence
 
@@ -356,16 +357,8 @@ def _combine_uncertainty(
     budget["index"] = float(np.sqrt(np.mean(index_mm[measured] ** 2))) if measured.any() else float("nan")
     if "combined" in budget:
         budget["combined"] = float(np.hypot(budget["combined"], budget["index"]))
-    mp_mm = float(budget.get("multipath", 0.0))
-    if corrections.multipath_model == "profile" and rec.thickness_determined and mp_mm > params.solver.thickness_tol_mm:
-        # The gap's range left by the position's profile is the same kind of not-determined as the position's own.
-        reason = (
-            f"nothing fixes the object's distance along the rays, so the board-glass multipath gap is unknown: its "
-            f"possible error moves the thickness by {mp_mm:.2f} mm (1 sigma); put a mount or markers in view, give "
-            "the front distance, a rough one will do (--front-distance-mm with --front-distance-std-mm 20), "
-            "or use a retroreflective board"
-        )
-        rec = replace(rec, thickness_determined=False, not_determined_reason=reason)
+    if corrections.multipath_model == "profile":
+        rec = gap_determination(rec, float(budget.get("multipath", 0.0)), params.solver.thickness_tol_mm)
     return rec, budget, n_group_std
 
 

@@ -37,7 +37,7 @@ at most 1 (the mirrored board fills at most the hemisphere).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,7 +46,7 @@ from glassgauge.reconstruct.multipath_model import multipath_error_mm, multipath
 from glassgauge.reconstruct.paths import LightPaths
 from glassgauge.reconstruct.result import Reconstruction
 
-__all__ = ["GapGeometry", "PositionProfile", "diffuse_reflectance", "profile_gap"]
+__all__ = ["GapGeometry", "PositionProfile", "diffuse_reflectance", "gap_determination", "profile_gap"]
 
 F64 = NDArray[np.float64]
 Mask = NDArray[np.bool_]
@@ -308,3 +308,20 @@ def _accepted_range(
         n_accepted=int(accepted.sum()),
         n_positions=len(fits),
     )
+
+
+def gap_determination(rec: Reconstruction, multipath_mm: float, tol_mm: float) -> Reconstruction:
+    """``rec`` reported not determined where the profile's multipath term exceeds ``tol_mm`` (thickness mm).
+
+    The gap's range left by the profile over the position is the same kind of
+    not-determined as the position's own (``SolverParams.thickness_tol_mm``).
+    """
+    if not rec.thickness_determined or not multipath_mm > tol_mm:
+        return rec
+    reason = (
+        f"nothing fixes the object's distance along the rays, so the board-glass multipath gap is unknown: its "
+        f"possible error moves the thickness by {multipath_mm:.2f} mm (1 sigma); put a mount or markers in view, give "
+        "the front distance, a rough one will do (--front-distance-mm with --front-distance-std-mm 20), "
+        "or use a retroreflective board"
+    )
+    return replace(rec, thickness_determined=False, not_determined_reason=reason)
