@@ -10,23 +10,36 @@ board 1, for at least 90 % of the pixels) the strength ``r`` of a constant
 field is fitted to ``m = eps(t_1 + sep; r) - eps(t_1; r)``
 (:mod:`glassgauge.reconstruct.multipath`) with ``0 <= r <= r_max``.
 
-Profile likelihood: with ``chi^2(k)`` the fit's minimum and ``B`` the larger
-of the Birge ratio and the tile jackknife's ratio to the formal variance of
-``r`` (neighbouring pixels share errors), a pair ``(k, r)`` is accepted
-where ``(chi^2(k) - chi^2_min) / B + (r - r_hat(k))^2 / u_r(k)^2 <= q``
-(``q = 3.84``, 95 % for one parameter); ``u_r^2 = B / I(k)`` with the
-information ``I`` less what a common offset between the positions takes
-(``u_off``: the drift fits and the references; marginalised,
-``I -> I - (sum w dG)^2 / (sum w + B / u_off^2)``: where ``dG`` changes
-sign over the object the offset cannot stand in for ``r``). The path error
-at position 1, ``eps(t_1(x; k); r)``, is monotone in ``r`` at fixed ``k``,
-so its range over the accepted set is that over the accepted ``k`` of the
-two ends of each ``r`` interval. The correction is the best fit's ``eps``,
-and the largest departure from it over the range, divided by 1.96, is its
-standard uncertainty, so that the 95 % interval holds every accepted pair
-(the convention of the solver's bounded position, ``solver_default._spread``;
+Profile likelihood: for each ``k`` and each ``r`` of a grid over
+``[0, r_max]`` (quadratic spacing, fine near 0), ``chi^2(k, r)`` is the
+weighted misfit of ``m - c - (eps(t_1 + sep; r) - eps(t_1; r))`` with the
+common offset ``c`` between the positions marginalised (``c ~ N(0,
+u_off^2)``, ``u_off`` from the drift fits and the references: where ``dG``
+changes sign over the object the offset cannot stand in for ``r``). The
+exact model is a power series in ``r``, ``atan2(r sin p, 1 + r cos p) =
+sum_n (-1)^(n+1) r^n sin(n p) / n``, so ``chi^2`` over the whole ``r``
+grid comes from a few moments per position: no linearisation, and the
+bound ``r >= 0`` is exact (the former Gauss-Newton step from the
+unconstrained least squares diverged where ``G(t_K) - G(t_1)`` nearly
+vanishes, and its curvature there inflated the accepted range from 0.8 to
+2.9 mm on an ideal plate). With ``B`` the larger of the Birge ratio and the
+tile jackknife's ratio to the formal variance of ``r`` (neighbouring pixels
+share errors), a pair ``(k, r)`` is accepted where ``(chi^2(k, r) -
+chi^2_min) / B <= q`` (``q = 3.84``, 95 % for one parameter). The
+correction is the best pair's ``eps(t_1; r)``, and the largest departure
+from it over the accepted pairs, divided by 1.96, is its standard
+uncertainty, so that the 95 % interval holds every accepted pair (the
+convention of the solver's bounded position, ``solver_default._spread``;
 the middle of a one-sided range, as on a capture without a return, would
-move the thickness by half the range).
+move the thickness by half the range). ``eps(t_1; r)`` is monotone in
+``r`` at fixed ``k`` for ``r`` small, so the range over each position's
+accepted interval is that of its two ends.
+
+Where ``dG = G(t_1 + sep) - G(t_1)`` vanishes on average over the object
+(a gap of about 235 mm for boards 300 mm apart, 305 mm for 150 mm), only
+its variation across the object constrains ``r``: a plate that may stand
+there keeps a bound of a few tenths of a millimetre on an ideal capture.
+That is the data's limit without a cue, not the method's.
 
 ``r_max`` is the physical ceiling of a single-surface return: the
 hemispherical (diffuse) reflectance of the glass surface (the board's light
@@ -42,6 +55,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from glassgauge import tof
 from glassgauge.reconstruct.multipath_model import multipath_error_mm, multipath_response_mm
 from glassgauge.reconstruct.paths import LightPaths
 from glassgauge.reconstruct.result import Reconstruction
@@ -53,6 +67,8 @@ Mask = NDArray[np.bool_]
 
 #: 95 % quantile of chi^2 with one degree of freedom.
 _Q95 = 3.841
+
+_C_MM_PER_S = tof.SPEED_OF_LIGHT_MM_S
 
 
 def diffuse_reflectance(n: float, n_angles: int = 2001) -> float:
@@ -158,28 +174,48 @@ def _gaps(geo: GapGeometry, scales: F64) -> tuple[F64, Mask]:
     return np.asarray(out), np.asarray(feas)
 
 
-def _difference_model(t1: F64, sep: F64, r: float) -> F64:
-    """``eps(t_1 + sep; r) - eps(t_1; r)``."""
-    return np.asarray(multipath_error_mm(t1 + sep, r) - multipath_error_mm(t1, r))
+def _series_order(r_max: float, tol: float = 1e-7) -> int:
+    """Terms of ``atan2(r sin p, 1 + r cos p) = sum_n (-1)^(n+1) r^n sin(n p) / n`` within ``tol`` rad for ``r_max``."""
+    return int(min(max(math.ceil(math.log(tol) / math.log(r_max)), 4), 64)) if 0 < r_max < 1 else 64
 
 
-def _fit_constant(t1: F64, sep: F64, m: F64, w: F64, r_max: float, n_iter: int = 1) -> tuple[float, float, float]:
-    """Exact-model strength: ``r_hat``, its information, chi^2 at ``r_hat`` in ``[0, r_max]``.
+def _harmonics(gap_mm: F64, order: int) -> F64:
+    """``H_n(t) = (-1)^(n+1) / n sum_f w_f s_f sin(n t / s_f)``, n = 1..order, shape (order, ...).
 
-    Starts from the first-order least squares (``m = r dG``) and takes
-    ``n_iter`` Gauss-Newton steps on the exact model (its second order is
-    ``r^2``: one step leaves ``O(r^3)``).
+    The fused error of a second return is their power series, ``eps(t; r) = sum_n r^n H_n(t)``.
     """
-    x = multipath_response_mm(t1 + sep) - multipath_response_mm(t1)
-    r, info = float(np.sum(w * x * m)) / max(float(np.sum(w * x * x)), 1e-300), 0.0
-    for _ in range(n_iter):
-        pred = _difference_model(t1, sep, r)
-        slope = (_difference_model(t1, sep, r + 1e-4) - pred) / 1e-4
-        info = float(np.sum(w * slope**2))
-        r += float(np.sum(w * slope * (m - pred))) / max(info, 1e-300)
-    r_b = min(max(r, 0.0), r_max)
-    res = m - _difference_model(t1, sep, r_b)
-    return r, info, float(np.sum(w * res**2))
+    prof = tof.KINECT_V2_TOF
+    out = np.zeros((order, *np.shape(gap_mm)))
+    for f, w in zip(prof.freqs_hz, prof.weights, strict=True):
+        scale = _C_MM_PER_S / (4.0 * math.pi * f)
+        phase = np.asarray(gap_mm) / scale
+        # sin((n + 1) p) = 2 cos p sin(n p) - sin((n - 1) p): one sine and one cosine per frequency.
+        two_cos, prev, cur = 2.0 * np.cos(phase), np.zeros_like(phase), np.sin(phase)
+        for n in range(order):
+            out[n] += w * scale * (1.0 if n % 2 == 0 else -1.0) / (n + 1) * cur
+            prev, cur = cur, two_cos * cur - prev
+    return out
+
+
+def _chi2_over_strength(
+    t1: F64, sep: F64, m: F64, w: F64, strengths: F64, prior: float,
+) -> F64:
+    """``chi^2(r) = min_c sum w (m - c - d(r))^2 + prior c^2`` for each ``r``, ``d = eps(t_1 + sep) - eps(t_1)``.
+
+    ``d(r) = sum_n r^n D_n`` (:func:`_harmonics`), so ``chi^2`` is a polynomial
+    in ``r`` from the moments of ``D_n``, exact to the series' tolerance; the
+    common offset ``c`` is eliminated in closed form,
+    ``chi^2 = S_ee - (S_e)^2 / (sum w + prior)``.
+    """
+    order = _series_order(float(np.max(strengths)))
+    d = _harmonics(t1 + sep, order) - _harmonics(t1, order)
+    wd = d * w
+    sw, swm, swmm = float(np.sum(w)), float(np.sum(w * m)), float(np.sum(w * m * m))
+    p, q, big_q = wd.sum(axis=1), wd @ m, wd @ d.T
+    powers = strengths[:, None] ** np.arange(1, order + 1)
+    s_e = swm - powers @ p
+    s_ee = swmm - 2.0 * powers @ q + np.einsum("ri,ij,rj->r", powers, big_q, powers)
+    return np.asarray(s_ee - s_e**2 / (sw + prior), dtype=np.float64)
 
 
 def _jackknife_ratio(t1: F64, sep: F64, m: F64, w: F64, rows: NDArray[np.intp], cols: NDArray[np.intp],
@@ -207,6 +243,7 @@ def profile_gap(
     *,
     offset_sigma_mm: float = 0.0,
     n_scales: int = 120,
+    n_strengths: int = 801,
     min_px: int = 200,
 ) -> PositionProfile | None:
     """Range of the position-1 multipath error over the positions and strengths the data allow (module docstring).
@@ -225,6 +262,8 @@ def profile_gap(
         Standard uncertainty of a common offset between the two positions' object paths, mm.
     n_scales : int
         Scales ``k`` of the front ranges tried between camera and board.
+    n_strengths : int
+        Strengths ``r`` of the grid in ``[0, r_max]`` (quadratic spacing).
     min_px : int
         Fewest pixels feasible at every accepted scale.
 
@@ -248,43 +287,43 @@ def profile_gap(
     px = fit & feas[possible].all(axis=0) if possible.any() else fit & False
     if px.sum() < min_px:
         return None
-    w = 1.0 / var[px]
-    fits = np.array([_fit_constant(gaps[i][px], sep[px], m[px], w, r_max) for i in np.flatnonzero(possible)])
-    best = int(np.argmin(fits[:, 2]))
-    birge = max(1.0, float(fits[best, 2]) / max(int(px.sum()) - 2, 1))
+    gaps = gaps[possible]
+    w, mm, sp = 1.0 / var[px], m[px], sep[px]
+    # Quadratic spacing: fine steps near r = 0, where an ideal capture's interval lies.
+    strengths = r_max * np.linspace(0.0, 1.0, n_strengths) ** 2
+    raw = np.array([_chi2_over_strength(g[px], sp, mm, w, strengths, 0.0) for g in gaps])
+    k_best, j_best = np.unravel_index(int(np.argmin(raw)), raw.shape)
+    birge = max(1.0, float(raw[k_best, j_best]) / max(int(px.sum()) - 2, 1))
     rows, cols = np.nonzero(px)
-    i_best = np.flatnonzero(possible)[best]
-    scale = max(birge, _jackknife_ratio(gaps[i_best][px], sep[px], m[px], w, rows, cols, px.shape))
-    # A common offset c ~ N(0, u_off^2) between the positions, marginalised: the information on r loses
-    # (sum w dG)^2 / (sum w + B / u_off^2) (the Schur complement; B scales the noise, not the prior).
+    scale = max(birge, _jackknife_ratio(gaps[k_best][px], sp, mm, w, rows, cols, px.shape))
+    # A common offset c ~ N(0, u_off^2) between the positions, marginalised (B scales the noise, not the prior).
     prior = scale / offset_sigma_mm**2 if offset_sigma_mm > 0 else math.inf
-    lost = [float(np.sum(w * (multipath_response_mm(g[px] + sep[px]) - multipath_response_mm(g[px])))) ** 2
-            / (float(np.sum(w)) + prior) for g in gaps[possible]]
-    fits[:, 1] = np.maximum(fits[:, 1] - np.asarray(lost), 1e-300)
-    return _accepted_range(gaps[possible], px, fits, scale, r_max, geo.valid)
+    chi2 = raw if math.isinf(prior) else np.array(
+        [_chi2_over_strength(g[px], sp, mm, w, strengths, prior) for g in gaps]
+    )
+    return _accepted_range(gaps, px, (strengths, chi2 / scale), r_max, geo.valid)
 
 
 def _accepted_range(
-    gaps: F64, px: Mask, fits: F64, scale: float, r_max: float, valid: Mask,
+    gaps: F64, px: Mask, table: tuple[F64, F64], r_max: float, valid: Mask,
 ) -> PositionProfile | None:
-    """Per-pixel range of ``eps(t_1; r)`` over the accepted ``(k, r)`` (module docstring)."""
-    r_hat, info, chi2 = fits.T
-    r_b = np.clip(r_hat, 0.0, r_max)
-    delta = (chi2 - float(np.min(chi2))) / scale
-    var_r = scale / np.maximum(info, 1e-300)
-    # chi^2 is quadratic in r about r_hat: the r with (r - r_hat)^2 <= (r_b - r_hat)^2 + (q - delta) u_r^2.
-    accepted = delta <= _Q95
-    half = np.sqrt((r_b - r_hat) ** 2 + np.clip(_Q95 - delta, 0.0, None) * var_r)
-    r_lo, r_hi = np.clip(r_hat - half, 0.0, r_max), np.clip(r_hat + half, 0.0, r_max)
+    """Per-pixel range of ``eps(t_1; r)`` over the accepted ``(k, r)`` of a ``chi^2 / B`` table (module docstring)."""
+    strengths, chi2 = table
+    delta = chi2 - float(np.min(chi2))
+    ok = delta <= _Q95
+    accepted = ok.any(axis=1)
+    # The accepted strengths at each position (an interval: chi^2 is close to quadratic in r).
+    r_lo = np.where(ok, strengths, np.inf).min(axis=1)[accepted]
+    r_hi = np.where(ok, strengths, -np.inf).max(axis=1)[accepted]
     # Only the reconstruction's pixels are corrected: the range is evaluated there, all positions at once.
     g_acc = gaps[accepted][:, valid]
     has = np.isfinite(g_acc)
-    ends = [multipath_error_mm(np.nan_to_num(g_acc), r[accepted][:, None]) for r in (r_lo, r_hi)]
+    ends = [multipath_error_mm(np.nan_to_num(g_acc), r[:, None]) for r in (r_lo, r_hi)]
     lo = np.min(np.where(has, np.fmin(*ends), np.inf), axis=0)
     hi = np.max(np.where(has, np.fmax(*ends), -np.inf), axis=0)
-    best = int(np.argmin(chi2))
-    gap_best = gaps[best][valid]
-    at_best = multipath_error_mm(np.nan_to_num(gap_best), r_b[best])
+    k_best, j_best = np.unravel_index(int(np.argmin(chi2)), chi2.shape)
+    gap_best = gaps[k_best][valid]
+    at_best = multipath_error_mm(np.nan_to_num(gap_best), strengths[j_best])
     known = np.isfinite(lo) & np.isfinite(hi) & np.isfinite(gap_best)
     # The largest departure from the best fit's error over the accepted set (as the solver's bounded position).
     dev_v = np.where(known, np.fmax(np.where(known, hi, 0.0) - at_best, at_best - np.where(known, lo, 0.0)), 0.0)
@@ -300,13 +339,13 @@ def _accepted_range(
         correction_mm=np.asarray(centre, dtype=np.float64),
         deviation_mm=np.asarray(dev, dtype=np.float64),
         bound_mm=float(np.sqrt(np.mean(dev[px] ** 2))),
-        strength=float(r_b[best]),
-        strength_range=(float(np.min(r_lo[accepted])), float(np.max(r_hi[accepted]))),
+        strength=float(strengths[j_best]),
+        strength_range=(float(np.min(r_lo)), float(np.max(r_hi))),
         gap_range_mm=(float(mean_gap.min()), float(mean_gap.max())),
         max_strength=r_max,
         n_px=int(px.sum()),
         n_accepted=int(accepted.sum()),
-        n_positions=len(fits),
+        n_positions=len(gaps),
     )
 
 
