@@ -157,21 +157,26 @@ class GapGeometry:
         )
 
 
-def _gaps(geo: GapGeometry, scales: F64) -> tuple[F64, Mask]:
-    """``t_1 = |B_1 - A_2(k)|``, ``A_2(k) = k A_1 + (A_2 - A_1)``, per scale ``k`` (shape (K, H, W)), and feasibility.
+def _gaps(geo: GapGeometry, scales: F64, where: Mask | None = None) -> tuple[F64, Mask]:
+    """``t_1 = |B_1 - A_2(k)|``, ``A_2(k) = k A_1 + (A_2 - A_1)``, per scale ``k``, and feasibility.
 
-    The reconstruction's surfaces are the solver's window averages: a gap from
+    Shape (K, H, W), or (K, N) at the ``N`` pixels of ``where``. The
+    reconstruction's surfaces are the solver's window averages: a gap from
     each pixel's own path would carry that path's noise, which ``m`` shares.
     """
-    segment = geo.back_mm - geo.front_mm
-    out, feas = [], []
-    for k in scales:
-        to_board = geo.board1_mm - (k * geo.front_mm + segment)
-        ok = np.einsum("...i,...i->...", to_board, geo.rays) > 0
-        t = np.linalg.norm(to_board, axis=-1)
-        out.append(np.where(ok, t, np.nan))
-        feas.append(ok & np.isfinite(t))
-    return np.asarray(out), np.asarray(feas)
+    pick = (lambda a: a) if where is None else (lambda a: a[where])
+    front, rays, board = pick(geo.front_mm), pick(geo.rays), pick(geo.board1_mm)
+    # B_1 - A_2(k) = (B_1 - A_2 + A_1) - k A_1: two fixed vectors, so |.|^2 is a quadratic in k.
+    base = board - pick(geo.back_mm) + front
+    aa = np.einsum("...i,...i->...", base, base)
+    ab = np.einsum("...i,...i->...", base, front)
+    bb = np.einsum("...i,...i->...", front, front)
+    along_base, along_front = np.einsum("...i,...i->...", base, rays), np.einsum("...i,...i->...", front, rays)
+    k = np.asarray(scales, dtype=np.float64).reshape(-1, *([1] * aa.ndim))
+    ok = along_base - k * along_front > 0
+    t = np.sqrt(np.clip(aa - 2.0 * k * ab + k * k * bb, 0.0, None))
+    feas = ok & np.isfinite(t)
+    return np.where(feas, t, np.nan), feas
 
 
 def _series_order(r_max: float, tol: float = 1e-7) -> int:
@@ -197,25 +202,44 @@ def _harmonics(gap_mm: F64, order: int) -> F64:
     return out
 
 
-def _chi2_over_strength(
-    t1: F64, sep: F64, m: F64, w: F64, strengths: F64, prior: float,
-) -> F64:
-    """``chi^2(r) = min_c sum w (m - c - d(r))^2 + prior c^2`` for each ``r``, ``d = eps(t_1 + sep) - eps(t_1)``.
+@dataclass(frozen=True)
+class _Moments:
+    """Weighted moments of ``m`` and the series terms ``D_n`` of one position (:func:`_chi2`)."""
 
-    ``d(r) = sum_n r^n D_n`` (:func:`_harmonics`), so ``chi^2`` is a polynomial
-    in ``r`` from the moments of ``D_n``, exact to the series' tolerance; the
-    common offset ``c`` is eliminated in closed form,
-    ``chi^2 = S_ee - (S_e)^2 / (sum w + prior)``.
+    sw: float
+    swm: float
+    swmm: float
+    p: F64
+    q: F64
+    big_q: F64
+
+
+def _moments(t1: F64, sep: F64, m: F64, w: F64, order: int) -> _Moments:
+    """``sum w``, ``sum w m``, ``sum w m^2``, ``sum w D_n``, ``sum w m D_n``, ``sum w D_n D_n'``.
+
+    ``D_n = H_n(t_1 + sep) - H_n(t_1)`` (:func:`_harmonics`), so that the
+    modelled difference is ``d(r) = eps(t_1 + sep; r) - eps(t_1; r) = sum_n r^n D_n``.
     """
-    order = _series_order(float(np.max(strengths)))
     d = _harmonics(t1 + sep, order) - _harmonics(t1, order)
     wd = d * w
-    sw, swm, swmm = float(np.sum(w)), float(np.sum(w * m)), float(np.sum(w * m * m))
-    p, q, big_q = wd.sum(axis=1), wd @ m, wd @ d.T
-    powers = strengths[:, None] ** np.arange(1, order + 1)
-    s_e = swm - powers @ p
-    s_ee = swmm - 2.0 * powers @ q + np.einsum("ri,ij,rj->r", powers, big_q, powers)
-    return np.asarray(s_ee - s_e**2 / (sw + prior), dtype=np.float64)
+    return _Moments(
+        float(np.sum(w)), float(np.sum(w * m)), float(np.sum(w * m * m)), wd.sum(axis=1), wd @ m, wd @ d.T
+    )
+
+
+def _chi2(mom: _Moments, strengths: F64, prior: float) -> F64:
+    """``chi^2(r) = min_c sum w (m - c - d(r))^2 + prior c^2`` for each ``r`` of ``strengths``.
+
+    A polynomial in ``r`` from the moments (exact to the series' tolerance);
+    the common offset ``c`` is eliminated in closed form,
+    ``chi^2 = S_ee - S_e^2 / (sum w + prior)``; ``prior = inf``: no offset.
+    """
+    powers = strengths[:, None] ** np.arange(1, mom.p.size + 1)
+    s_ee = mom.swmm - 2.0 * powers @ mom.q + np.einsum("ri,ij,rj->r", powers, mom.big_q, powers)
+    if math.isinf(prior):
+        return np.asarray(s_ee, dtype=np.float64)
+    s_e = mom.swm - powers @ mom.p
+    return np.asarray(s_ee - s_e**2 / (mom.sw + prior), dtype=np.float64)
 
 
 def _jackknife_ratio(t1: F64, sep: F64, m: F64, w: F64, rows: NDArray[np.intp], cols: NDArray[np.intp],
@@ -281,33 +305,43 @@ def profile_gap(
     r_max = float(max_strength)
     board = float(np.median(np.einsum("...i,...i->...", geo.board1_mm, geo.rays)[fit]))
     scales = np.linspace(0.01, 0.999, n_scales) * board / float(np.mean(s0[fit]))
-    gaps, feas = _gaps(geo, scales)
+    # Only the reconstruction's pixels matter (the fit's and those corrected): gaps there, as (K, N).
+    where = np.asarray(geo.valid, dtype=bool)
+    gaps, feas = _gaps(geo, scales, where)
+    on_fit = fit[where]
     # Physically possible: the front ahead of the camera and the back before the board for 90 % of the pixels.
-    possible = feas[:, fit].mean(axis=1) >= 0.9
-    px = fit & feas[possible].all(axis=0) if possible.any() else fit & False
-    if px.sum() < min_px:
+    possible = feas[:, on_fit].mean(axis=1) >= 0.9
+    use = on_fit & feas[possible].all(axis=0) if possible.any() else on_fit & False
+    if use.sum() < min_px:
         return None
     gaps = gaps[possible]
+    px = np.zeros_like(fit)
+    px[where] = use
     w, mm, sp = 1.0 / var[px], m[px], sep[px]
+    order = _series_order(r_max)
+    moments = [_moments(g[use], sp, mm, w, order) for g in gaps]
     # Quadratic spacing: fine steps near r = 0, where an ideal capture's interval lies.
     strengths = r_max * np.linspace(0.0, 1.0, n_strengths) ** 2
-    raw = np.array([_chi2_over_strength(g[px], sp, mm, w, strengths, 0.0) for g in gaps])
-    k_best, j_best = np.unravel_index(int(np.argmin(raw)), raw.shape)
-    birge = max(1.0, float(raw[k_best, j_best]) / max(int(px.sum()) - 2, 1))
+    # The scatter about the best fit with the offset free (a common offset is not noise).
+    free = np.array([_chi2(mom, strengths, 0.0) for mom in moments])
+    k_best, j_best = np.unravel_index(int(np.argmin(free)), free.shape)
+    birge = max(1.0, float(free[k_best, j_best]) / max(int(px.sum()) - 3, 1))
     rows, cols = np.nonzero(px)
-    scale = max(birge, _jackknife_ratio(gaps[k_best][px], sp, mm, w, rows, cols, px.shape))
+    scale = max(birge, _jackknife_ratio(gaps[k_best][use], sp, mm, w, rows, cols, px.shape))
     # A common offset c ~ N(0, u_off^2) between the positions, marginalised (B scales the noise, not the prior).
     prior = scale / offset_sigma_mm**2 if offset_sigma_mm > 0 else math.inf
-    chi2 = raw if math.isinf(prior) else np.array(
-        [_chi2_over_strength(g[px], sp, mm, w, strengths, prior) for g in gaps]
-    )
-    return _accepted_range(gaps, px, (strengths, chi2 / scale), r_max, geo.valid)
+    chi2 = np.array([_chi2(mom, strengths, prior) for mom in moments])
+    return _accepted_range(gaps, (where, use), (strengths, chi2 / scale), r_max)
 
 
 def _accepted_range(
-    gaps: F64, px: Mask, table: tuple[F64, F64], r_max: float, valid: Mask,
+    gaps: F64, pixels: tuple[Mask, Mask], table: tuple[F64, F64], r_max: float,
 ) -> PositionProfile | None:
-    """Per-pixel range of ``eps(t_1; r)`` over the accepted ``(k, r)`` of a ``chi^2 / B`` table (module docstring)."""
+    """Per-pixel range of ``eps(t_1; r)`` over the accepted ``(k, r)`` of a ``chi^2 / B`` table (module docstring).
+
+    ``gaps`` (K, N) at the ``N`` pixels of ``pixels[0]`` (H, W); ``pixels[1]`` (N,) marks the fit's.
+    """
+    where, use = pixels
     strengths, chi2 = table
     delta = chi2 - float(np.min(chi2))
     ok = delta <= _Q95
@@ -315,35 +349,33 @@ def _accepted_range(
     # The accepted strengths at each position (an interval: chi^2 is close to quadratic in r).
     r_lo = np.where(ok, strengths, np.inf).min(axis=1)[accepted]
     r_hi = np.where(ok, strengths, -np.inf).max(axis=1)[accepted]
-    # Only the reconstruction's pixels are corrected: the range is evaluated there, all positions at once.
-    g_acc = gaps[accepted][:, valid]
+    g_acc = gaps[accepted]
     has = np.isfinite(g_acc)
     ends = [multipath_error_mm(np.nan_to_num(g_acc), r[:, None]) for r in (r_lo, r_hi)]
     lo = np.min(np.where(has, np.fmin(*ends), np.inf), axis=0)
     hi = np.max(np.where(has, np.fmax(*ends), -np.inf), axis=0)
     k_best, j_best = np.unravel_index(int(np.argmin(chi2)), chi2.shape)
-    gap_best = gaps[k_best][valid]
+    gap_best = gaps[k_best]
     at_best = multipath_error_mm(np.nan_to_num(gap_best), strengths[j_best])
     known = np.isfinite(lo) & np.isfinite(hi) & np.isfinite(gap_best)
     # The largest departure from the best fit's error over the accepted set (as the solver's bounded position).
     dev_v = np.where(known, np.fmax(np.where(known, hi, 0.0) - at_best, at_best - np.where(known, lo, 0.0)), 0.0)
-    centre_v = np.where(known, at_best, 0.0)
-    on_px = px[valid] & known
+    on_px = use & known
     # Pixels without a gap at any accepted position take the fit pixels' median.
-    centre_v = np.where(known, centre_v, float(np.median(centre_v[on_px])))
+    centre_v = np.where(known, at_best, float(np.median(at_best[on_px])))
     dev_v = np.where(known, dev_v, float(np.median(dev_v[on_px])))
-    centre, dev = np.zeros(px.shape), np.zeros(px.shape)
-    centre[valid], dev[valid] = centre_v, dev_v
-    mean_gap = np.array([float(np.mean(g[px])) for g in gaps[accepted]])
+    centre, dev = np.zeros(where.shape), np.zeros(where.shape)
+    centre[where], dev[where] = centre_v, dev_v
+    mean_gap = np.array([float(np.mean(g[use])) for g in g_acc])
     return PositionProfile(
         correction_mm=np.asarray(centre, dtype=np.float64),
         deviation_mm=np.asarray(dev, dtype=np.float64),
-        bound_mm=float(np.sqrt(np.mean(dev[px] ** 2))),
+        bound_mm=float(np.sqrt(np.mean(dev_v[use] ** 2))),
         strength=float(strengths[j_best]),
         strength_range=(float(np.min(r_lo)), float(np.max(r_hi))),
         gap_range_mm=(float(mean_gap.min()), float(mean_gap.max())),
         max_strength=r_max,
-        n_px=int(px.sum()),
+        n_px=int(use.sum()),
         n_accepted=int(accepted.sum()),
         n_positions=len(gaps),
     )
