@@ -338,6 +338,13 @@ def write_and_report(measurement: Measurement, out: OutputDir | Path, overwrite:
     if summary.get("thickness_rmse_mm") is not None:
         line += f", RMSE vs ground truth {summary['thickness_rmse_mm']:.4f} mm"
     print(line)
+    limit = summary.get("uncertainty_limited_by")
+    u_px = summary.get("uncertainty_median_mm")
+    if measured and isinstance(limit, dict) and isinstance(u_px, int | float):
+        print(
+            f"uncertainty {u_px:.3f} mm per pixel (1 sigma, median), {100 * limit['share']:.0f} % of its variance "
+            f"from {limit['term']}; to reduce it: {limit['advice']}"
+        )
     print(f"report: {paths['report']}")
     result = decide_verdict(summary)
     label = {Verdict.FAIL: "OUT OF TOLERANCE"}.get(result.verdict, str(result.verdict))

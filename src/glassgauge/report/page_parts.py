@@ -163,6 +163,13 @@ def _headline_rows(summary: Mapping[str, object], view: InspectionView | None) -
             f"&plusmn; {mu.pixel_expanded_p95_mm:.{_decimals_for(mu.pixel_expanded_p95_mm)}f} mm at the 95th "
             "percentile (k = 2)",
         ))
+    limit = summary.get("uncertainty_limited_by")
+    if isinstance(limit, Mapping):
+        rows.append((
+            "Limited by",
+            f"{html.escape(str(limit.get('term')))} ({_percent(limit.get('share'))} of the variance); to reduce it: "
+            f"{html.escape(str(limit.get('advice')))}",
+        ))
     unit_mm = view is not None and view.mapping is not None
     if view is not None:
         rows.append(("Thinnest", _where(view.minimum, unit_mm)))

@@ -10,7 +10,9 @@ Python numbers). Keys always present:
 ``valid_fraction_basis``, ``n_measured_px``, ``measured_area_mm2``,
 ``refractive_index``, ``group_index``, ``n_std``, ``group_index_std``,
 ``material_name``, ``wavelength_nm``, ``index_source``, ``uncertainty_budget``
-(term -> RMS mm over the measured pixels), ``solver``, ``patcher``,
+(term -> RMS mm over the measured pixels), ``uncertainty_limited_by`` (its
+largest term, share of the variance and what reduces it, :mod:`.limiting`;
+``null`` without a budget), ``solver``, ``patcher``,
 ``converged``, ``message``, ``position_determined``, ``position_source``,
 ``position_std_mm``, ``thickness_determined``, ``not_determined_reason``,
 ``holes_fraction``, ``holes_filled_fraction``, ``board_valid_fraction``,
@@ -52,6 +54,7 @@ from glassgauge.metrics import (
     thickness_error_stats,
     tolerance_check,
 )
+from glassgauge.report.limiting import limiting_term
 from glassgauge.report.unmeasured import unmeasured_breakdown
 
 __all__ = [
@@ -263,6 +266,7 @@ def _method(m: Measurement) -> dict[str, object]:
         "wavelength_nm": m.wavelength_nm,
         "index_source": m.index_source,
         "uncertainty_budget": dict(m.uncertainty_budget),
+        "uncertainty_limited_by": _limited_by(m),
         "solver": m.solver,
         "patcher": m.patcher,
         "converged": m.converged,
@@ -274,6 +278,12 @@ def _method(m: Measurement) -> dict[str, object]:
         "not_determined_reason": m.not_determined_reason,
         "sensor_corrections": dict(m.sensor_corrections),
     }
+
+
+def _limited_by(m: Measurement) -> dict[str, object] | None:
+    """The budget's largest term and what would reduce it (:func:`glassgauge.report.limiting.limiting_term`)."""
+    term = limiting_term(m.uncertainty_budget, position_determined=bool(m.position_determined))
+    return None if term is None else term.as_dict()
 
 
 def _inputs_and_run(m: Measurement) -> dict[str, object]:
