@@ -72,6 +72,9 @@ __all__ = [
 ]
 
 F64 = NDArray[np.float64]
+
+#: A path correction below this (mm; a twentieth of the smallest depth-noise term) is not applied.
+_NEGLIGIBLE_PATH_MM = 0.002
 Mask = NDArray[np.bool_]
 
 def truncated_normal_moments(mean: float, sigma: float) -> tuple[float, float]:
@@ -517,6 +520,9 @@ def _correct_by_profile(
         report.residual_path_mm["multipath"] = float(np.sqrt(np.mean(worst**2))) / 1.96 if worst.size else 0.0
         return rec, unfilled, paths
     report.residual_path_mm["multipath"] = prof.bound_mm / 1.96
+    if float(np.max(np.abs(prof.correction_mm))) < _NEGLIGIBLE_PATH_MM:
+        # The best fit moves no path by a resolvable amount: solving again would give the same thickness.
+        return rec, unfilled, paths
     report.applied["multipath"] = True
     fixed = replace(paths, path_mm=np.asarray(paths.path_mm) - prof.correction_mm)
     return solve(fixed), replace(unfilled, path_mm=np.asarray(unfilled.path_mm) - prof.correction_mm), fixed
