@@ -94,10 +94,18 @@ def depth_stack_to_path(stack: ArrayLike, sensor: SensorInfo) -> tuple[F64, F64,
     count : ndarray, shape (H, W)
         Valid frames per pixel.
     """
-    path = depth_to_path_mm(stack, sensor)
-    mean, std, count = prepare_depth(path)
-    # One frame has no sample spread: the sensor's noise model, scaled from z to path, stands in.
     norm = ray_norm_factor(sensor.intrinsics)
+    if sensor.baseline_corrected or sensor.emitter_baseline_mm == 0.0:
+        # The path is the depth times a per-pixel factor: average the frames as written, scale once.
+        frames = np.asarray(stack)
+        if frames.ndim < 2 or frames.shape[-2:] != sensor.shape:
+            raise GlassgaugeError(f"depth_mm: expected trailing shape (H, W) = {sensor.shape}, got {frames.shape}")
+        mean, std, count = prepare_depth(frames)
+        scale = norm if sensor.depth_convention == "z" else 1.0
+        mean, std = mean * scale, std * scale
+    else:
+        mean, std, count = prepare_depth(depth_to_path_mm(stack, sensor))
+    # One frame has no sample spread: the sensor's noise model, scaled from z to path, stands in.
     std = np.where(count == 1, axial_noise_mm(mean / norm) * norm, std)
     with np.errstate(invalid="ignore", divide="ignore"):
         sigma = std / np.sqrt(count)
