@@ -178,11 +178,14 @@ def _peel_linear(
     reach: int,
     filt: Callable[[NDArray[np.floating], slice, slice], F64],
     min_weight: float = 1e-6,
+    stacked: bool = False,
 ) -> F64:
     """Onion-peel normalised convolution ``filt(m d) / filt(m)``, on the holes' bounding box.
 
     ``filt(img, rows, cols)`` filters a crop; ``reach`` is the filter radius in px;
-    a hole pixel is filled once ``filt(m) > min_weight``.
+    a hole pixel is filled once ``filt(m) > min_weight``. ``stacked``: ``filt``
+    takes both as the channels of one (h, w, 2) image (one pass of a guided
+    filter computes its edge weights once for both).
     """
     d = np.where(known, values, 0.0)
     known = known.copy()
@@ -192,8 +195,11 @@ def _peel_linear(
         rs = slice(max(rr.min() - 2 * reach, 0), min(rr.max() + 2 * reach + 1, h))
         cs = slice(max(cc.min() - 2 * reach, 0), min(cc.max() + 2 * reach + 1, w))
         m = known[rs, cs].astype(np.float64)
-        num = filt(d[rs, cs] * m, rs, cs)
-        den = filt(m, rs, cs)
+        if stacked:
+            both = filt(np.dstack([d[rs, cs] * m, m]), rs, cs)
+            num, den = both[..., 0], both[..., 1]
+        else:
+            num, den = filt(d[rs, cs] * m, rs, cs), filt(m, rs, cs)
         unknown = ~known[rs, cs]
         new = unknown & (den > min_weight)
         if not new.any():
@@ -549,5 +555,5 @@ def fill_fgs(values: ArrayLike,
         return np.asarray(out, dtype=np.float64)
 
     reach = int(np.ceil(3.0 * np.sqrt(lam)))
-    fill = _peel_linear(field.astype(np.float64) - offset, ~hole, reach, filt, min_weight=mw) + offset
+    fill = _peel_linear(field.astype(np.float64) - offset, ~hole, reach, filt, min_weight=mw, stacked=True) + offset
     return _finish(field, hole, fill)
