@@ -29,3 +29,10 @@ def test_multipath_of_an_unfixed_position_names_the_cues():
 def test_no_positive_term_gives_none():
     assert limiting_term({}) is None
     assert limiting_term({"depth_noise": 0.0, "drift": float("inf"), "stage": True}) is None
+
+
+def test_solver_terms_of_an_unfixed_measured_exit_point_to_the_cues():
+    term = limiting_term({"depth_noise": 0.9, "multipath": 0.1}, position_determined=False, position_in_solver=True)
+    assert term is not None and term.name == "depth_noise" and "unfixed distance" in term.advice
+    plain = limiting_term({"depth_noise": 0.9, "multipath": 0.1})
+    assert plain is not None and "frames" in plain.advice

@@ -35,10 +35,9 @@ _ADVICE = {
     "index": "the material's group index at the sensor's wavelength (--material, or --n and --n-group)",
 }
 
-_MULTIPATH_UNFIXED = (
-    "fix the object's distance: a mount or markers in view, or a rough front distance "
-    "(--front-distance-mm with --front-distance-std-mm 20); or a retroreflective board"
-)
+_CUES = "a mount or markers in view, or a rough front distance (--front-distance-mm with --front-distance-std-mm 20)"
+_MULTIPATH_UNFIXED = f"fix the object's distance: {_CUES}; or a retroreflective board"
+_POSITION_UNFIXED = f"it holds the spread of the object's unfixed distance; fix the distance: {_CUES}"
 
 
 @dataclass(frozen=True)
@@ -67,7 +66,9 @@ class LimitingTerm:
         return {"term": self.name, "u_mm": self.u_mm, "share": self.share, "advice": self.advice}
 
 
-def limiting_term(budget: Mapping[str, object], *, position_determined: bool = True) -> LimitingTerm | None:
+def limiting_term(
+    budget: Mapping[str, object], *, position_determined: bool = True, position_in_solver: bool = False
+) -> LimitingTerm | None:
     """The term with the largest share of the combined variance, with what would reduce it.
 
     Parameters
@@ -79,6 +80,10 @@ def limiting_term(budget: Mapping[str, object], *, position_determined: bool = T
         Whether the object's position along the rays was fixed; where it was
         not, the multipath term comes from the unknown board-glass gap and a
         cue fixes it.
+    position_in_solver : bool
+        Whether the solver's own terms (``depth_noise``, ``decoding``) hold the
+        spread of a position the data bound but do not fix (a wedge or lens
+        without a cue): their advice is then the cue.
 
     Returns
     -------
@@ -94,5 +99,9 @@ def limiting_term(budget: Mapping[str, object], *, position_determined: bool = T
         return None
     total = sum(v * v for v in values.values())
     name = max(values, key=lambda key: values[key])
-    advice = _MULTIPATH_UNFIXED if name == "multipath" and not position_determined else _ADVICE[name]
+    advice = _ADVICE[name]
+    if name == "multipath" and not position_determined:
+        advice = _MULTIPATH_UNFIXED
+    elif name in ("depth_noise", "decoding") and position_in_solver:
+        advice = _POSITION_UNFIXED
     return LimitingTerm(name, values[name], values[name] ** 2 / total, advice)

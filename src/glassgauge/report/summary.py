@@ -12,7 +12,7 @@ Python numbers). Keys always present:
 ``material_name``, ``wavelength_nm``, ``index_source``, ``uncertainty_budget``
 (term -> RMS mm over the measured pixels), ``uncertainty_limited_by`` (its
 largest term, share of the variance and what reduces it, :mod:`.limiting`;
-``null`` without a budget), ``solver``, ``patcher``,
+``null`` without a budget or a determined thickness), ``solver``, ``patcher``,
 ``converged``, ``message``, ``position_determined``, ``position_source``,
 ``position_std_mm``, ``thickness_determined``, ``not_determined_reason``,
 ``holes_fraction``, ``holes_filled_fraction``, ``board_valid_fraction``,
@@ -282,7 +282,11 @@ def _method(m: Measurement) -> dict[str, object]:
 
 def _limited_by(m: Measurement) -> dict[str, object] | None:
     """The budget's largest term and what would reduce it (:func:`glassgauge.report.limiting.limiting_term`)."""
-    term = limiting_term(m.uncertainty_budget, position_determined=bool(m.position_determined))
+    if not m.thickness_determined:
+        return None
+    unfixed = not m.position_determined
+    in_solver = unfixed and m.reconstruction.extra.get("exit_mode") == "measured"
+    term = limiting_term(m.uncertainty_budget, position_determined=not unfixed, position_in_solver=in_solver)
     return None if term is None else term.as_dict()
 
 
