@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from glassgauge._parallel import thread_map
 from glassgauge.camera import pixel_rays
 from glassgauge.capture import CaptureSet
 from glassgauge.errors import GlassgaugeError
@@ -99,24 +100,31 @@ def calibrate_board_positions(
         )
     sensor = capture.sensor
     rays = pixel_rays(sensor.intrinsics)
-    calibs, boards, sigmas, decoded, refs, ref_sigmas, floor2 = [], [], [], [], [], [], []
-    for k, pos in enumerate(positions):
+
+    def one(k: int) -> tuple[BoardCalibration, F64, F64, F64]:
+        """Position ``k``'s calibration, object board points, their in-plane sigma and the reference path."""
+        pos = positions[k]
         ref_path, ref_sigma, _ = depth_stack_to_path(pos.reference.depth_mm, sensor)
         calib = calibrate_board(ref_path, rays, decode_board(pos.reference.ir, capture.board))
         obj_dec = decode_board(pos.object.ir, capture.board) if object_decoded is None else object_decoded[k]
         pts = np.asarray(board_points(calib, obj_dec), dtype=np.float64)
         sx = np.asarray(obj_dec.sigma_x_mm, dtype=np.float64)
         sy = np.asarray(obj_dec.sigma_y_mm, dtype=np.float64)
-        calibs.append(calib)
-        boards.append(pts)
         # Per-coordinate in-plane sigma, in camera mm (calibration scale).
-        sigmas.append(calib.scale * np.sqrt(0.5 * (sx * sx + sy * sy)))
-        decoded.append(np.isfinite(pts).all(axis=-1))
-        refs.append(np.asarray(ref_path, dtype=np.float64))
-        ref_sigmas.append(np.asarray(ref_sigma, dtype=np.float64))
-        if np.isfinite(calib.map_rms_mm) and calib.n_points > 0:
-            # The fitted in-plane map is common to all pixels: its error does not average down.
-            floor2.append(float(calib.map_rms_mm) ** 2 / (2.0 * calib.n_points))
+        return calib, pts, calib.scale * np.sqrt(0.5 * (sx * sx + sy * sy)), np.stack([ref_path, ref_sigma])
+
+    # The positions are independent: one thread each, on the cores available.
+    done = thread_map(one, range(len(positions)))
+    calibs = [c for c, _, _, _ in done]
+    boards = [p for _, p, _, _ in done]
+    sigmas = [s for _, _, s, _ in done]
+    decoded = [np.isfinite(p).all(axis=-1) for p in boards]
+    refs = [np.asarray(r[0], dtype=np.float64) for _, _, _, r in done]
+    ref_sigmas = [np.asarray(r[1], dtype=np.float64) for _, _, _, r in done]
+    # The fitted in-plane map is common to all pixels: its error does not average down.
+    floor2 = [
+        float(c.map_rms_mm) ** 2 / (2.0 * c.n_points) for c in calibs if np.isfinite(c.map_rms_mm) and c.n_points > 0
+    ]
     return CalibratedBoards(
         rays=rays,
         calibrations=tuple(calibs),
