@@ -36,6 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from glassgauge import __version__
+from glassgauge._parallel import thread_map
 from glassgauge.camera import path_to_zdepth
 from glassgauge.capture import CaptureSet, read_capture
 from glassgauge.errors import GlassgaugeError
@@ -278,7 +279,7 @@ def measure(
         holes = find_holes(capture, depth_before)
         path_holes = np.where(holes, np.nan, path_mm)
     with timer.stage("light_paths"):
-        object_decoded = [decode_board(pos.object.ir, capture.board) for pos in capture.positions]
+        object_decoded = thread_map(lambda pos: decode_board(pos.object.ir, capture.board), capture.positions)
         paths = light_paths_from_capture(
             capture,
             object_path_mm=path_holes,
