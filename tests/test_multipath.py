@@ -295,3 +295,23 @@ def test_position_difference_of_a_noise_free_wedge_is_zero():
     inner = ndimage.binary_erosion(obj, iterations=3) & np.asarray(paths.valid, bool) & np.isfinite(m)
     assert inner.sum() > 300
     assert float(np.percentile(np.abs(m[inner]), 95)) < 0.01
+
+
+def test_profile_chi2_series_matches_the_exact_model_with_the_offset_marginalised():
+    from glassgauge.reconstruct.multipath_profile import _chi2, _moments, _series_order
+
+    rng = np.random.default_rng(7)
+    t1 = rng.uniform(150.0, 450.0, 400)
+    sep = np.full(400, 300.0)
+    m = multipath_error_mm(t1 + sep, 0.02) - multipath_error_mm(t1, 0.02) + 0.3 + rng.normal(0.0, 0.2, 400)
+    w = rng.uniform(5.0, 30.0, 400)
+    strengths = np.array([0.0, 0.005, 0.02, 0.05, 0.09])
+    prior = 40.0
+    got = _chi2(_moments(t1, sep, m, w, _series_order(0.09)), strengths, prior)
+    for r, chi2 in zip(strengths, got, strict=True):
+        e = m - (multipath_error_mm(t1 + sep, r) - multipath_error_mm(t1, r))
+        # min over c of sum w (e - c)^2 + prior c^2: c = sum w e / (sum w + prior).
+        c = float(np.sum(w * e)) / (float(np.sum(w)) + prior)
+        assert chi2 == pytest.approx(float(np.sum(w * (e - c) ** 2)) + prior * c * c, rel=1e-9)
+    no_offset = _chi2(_moments(t1, sep, m, w, 7), strengths[:1], math.inf)
+    assert no_offset[0] == pytest.approx(float(np.sum(w * m * m)), rel=1e-12)
