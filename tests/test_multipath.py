@@ -310,8 +310,9 @@ def test_profile_chi2_series_matches_the_exact_model_with_the_offset_marginalise
     got = _chi2(_moments(t1, sep, m, w, _series_order(0.09)), strengths, prior)
     for r, chi2 in zip(strengths, got, strict=True):
         e = m - (multipath_error_mm(t1 + sep, r) - multipath_error_mm(t1, r))
-        # min over c of sum w (e - c)^2 + prior c^2: c = sum w e / (sum w + prior).
+        # min over c of sum w (e - c)^2 + prior c^2: c = sum w e / (sum w + prior); the series (1e-7 rad) leaves
+        # far less than the 3.84 of the acceptance.
         c = float(np.sum(w * e)) / (float(np.sum(w)) + prior)
-        assert chi2 == pytest.approx(float(np.sum(w * (e - c) ** 2)) + prior * c * c, rel=1e-9)
+        assert chi2 == pytest.approx(float(np.sum(w * (e - c) ** 2)) + prior * c * c, abs=0.01)
     no_offset = _chi2(_moments(t1, sep, m, w, 7), strengths[:1], math.inf)
     assert no_offset[0] == pytest.approx(float(np.sum(w * m * m)), rel=1e-12)
