@@ -20,6 +20,7 @@ Usage::
 
     python bench/bench_sensor_errors.py --downsample 2 --frames 10
     python bench/bench_sensor_errors.py --scenes plate30 --errors none realistic
+    python bench/bench_sensor_errors.py --curve /tmp/curve.json   # the sweep's curve kept (or reused)
 
 Writes ``bench/out/sensor_errors.json`` and ``bench/out/sensor_errors.md``.
 """
@@ -41,7 +42,7 @@ from glassgauge.patterns.spec import BoardPatternSpec
 from glassgauge.pipeline import MeasureParams, measure
 from glassgauge.reconstruct.corrections import CorrectionParams
 from glassgauge.reconstruct.depth import depth_stack_to_path
-from glassgauge.reconstruct.depth_curve import fit_depth_curve
+from glassgauge.reconstruct.depth_curve import fit_depth_curve, read_depth_curve, write_depth_curve
 from glassgauge.simulate import MaterialSpec, PlateObject, Pose, Scene, builtin_scene, simulate_capture
 from glassgauge.simulate.sensor_errors import PRESETS, SensorErrors, sweep_scene
 
@@ -82,8 +83,14 @@ def scene_for(name: str, error: str, downsample: int, frames: int) -> Scene:
     return replace(base, sensor_errors=errors, noise=replace(base.noise, **noise))
 
 
-def depth_curve(downsample: int, frames: int, seed: int) -> Any:
-    """The wiggling curve of a simulated stage sweep (600 mm in 25 mm steps) of the same camera."""
+def depth_curve(downsample: int, frames: int, seed: int, stop_mm: float = 850.0) -> Any:
+    """The wiggling curve of a simulated stage sweep (650 mm on, 25 mm steps up to ``stop_mm``) of the same camera.
+
+    The default reaches 1500 mm of path: the board-glass second return at the
+    far position (about ``D_K + t_K``, 1340-1370 mm for plate30 and pmma12)
+    needs the curve there (reconstruct/multipath.py); until 2026-12-17 the
+    sweep stopped at 625 mm (paths up to 1307 mm).
+    """
     base = builtin_scene("plate30").with_options(downsample=downsample, n_frames=frames)
     noise = {k: PRESETS["realistic"]["noise"][k] for k in ("wiggle_amplitude_mm", "wiggle_period_mm")}
     # Depth alone is used: a board of two coarse stripes keeps the sweep's IR images few.
@@ -92,7 +99,7 @@ def depth_curve(downsample: int, frames: int, seed: int) -> Any:
         noise=replace(base.noise, **noise),
         board=BoardPatternSpec(bits_x=2, bits_y=2, phase_steps=0, inverse=False),
     )
-    cap = simulate_capture(sweep_scene(base, np.arange(0.0, 650.0, 25.0), start_mm=650.0), seed=seed)
+    cap = simulate_capture(sweep_scene(base, np.arange(0.0, stop_mm, 25.0), start_mm=650.0), seed=seed)
     paths = [depth_stack_to_path(p.reference.depth_mm, cap.sensor)[0] for p in cap.positions]
     return fit_depth_curve(
         paths, [float(p.stage_mm) for p in cap.positions], pixel_rays(cap.sensor.intrinsics), source="bench sweep"
@@ -122,12 +129,19 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=10)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--tag", default="")
+    ap.add_argument("--sweep-stop-mm", type=float, default=850.0, help="last stage reading of the sweep (exclusive)")
+    ap.add_argument("--curve", type=Path, help="depth-curve file: read if it exists, else the sweep's written there")
     args = ap.parse_args()
     OUT.mkdir(parents=True, exist_ok=True)
     curve = None
     if any(e in ("wiggle", "realistic", "realistic_retro") for e in args.errors):
         t0 = time.perf_counter()
-        curve = depth_curve(args.downsample, args.frames, args.seed + 100)
+        if args.curve is not None and args.curve.exists():
+            curve = read_depth_curve(args.curve)
+        else:
+            curve = depth_curve(args.downsample, args.frames, args.seed + 100, args.sweep_stop_mm)
+            if args.curve is not None:
+                write_depth_curve(curve, args.curve)
         print(f"sweep curve {curve.range_mm} sigma {curve.sigma_mm:.3f} ({time.perf_counter() - t0:.0f} s)", flush=True)
     rows = []
     for scene_name in args.scenes:

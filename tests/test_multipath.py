@@ -20,6 +20,7 @@ from glassgauge.pipeline import MeasureParams, measure
 from glassgauge.reconstruct import light_paths_from_capture
 from glassgauge.reconstruct.corrections import CorrectionParams
 from glassgauge.reconstruct.depth import depth_stack_to_path, prepare_depth
+from glassgauge.reconstruct.depth_curve import DepthCurve
 from glassgauge.reconstruct.multipath import (
     constrained_strength,
     gap_sensitivity,
@@ -28,6 +29,11 @@ from glassgauge.reconstruct.multipath import (
     truncated_normal_moments,
 )
 from glassgauge.reconstruct.multipath_data import position_difference
+from glassgauge.reconstruct.multipath_model import (
+    curve_wiggle_mm,
+    wiggled_multipath_error_mm,
+    wiggled_multipath_response_mm,
+)
 from glassgauge.reconstruct.multipath_profile import GapGeometry, _gaps, diffuse_reflectance, profile_gap
 from glassgauge.reconstruct.recordings import RecordingPaths
 from glassgauge.simulate import SensorSpec, builtin_scene, simulate_capture
@@ -65,6 +71,45 @@ def test_exact_model_is_the_phasor_sum_and_first_order_is_g():
     # Second order: |eps - r G| <= r^2 sum w s / 2 (the atan2 series).
     bound = r * r * sum(w * C_MM_PER_S / (4 * math.pi * f) for f, w in zip(prof.freqs_hz, prof.weights, strict=True))
     assert np.max(np.abs(multipath_error_mm(gap, r) - r * multipath_response_mm(gap))) <= bound / 2 + 1e-9
+
+
+def _sine_curve(amplitude_mm: float = 2.0, period_mm: float = 625.0, hi_mm: float = 2000.0) -> DepthCurve:
+    """The curve of a wiggle ``w(D) = a sin(2 pi D / P)``, tabulated by the measured path ``D + w(D)``."""
+    true = np.arange(500.0, hi_mm, 0.5)
+    wig = amplitude_mm * np.sin(2 * np.pi * true / period_mm)
+    return DepthCurve(true + wig, wig)
+
+
+def test_wiggled_model_is_two_wiggled_returns_then_the_curve():
+    curve = _sine_curve()
+    prof = tof.KINECT_V2_TOF
+    d, gap, r = np.linspace(850.0, 1050.0, 41), np.linspace(150.0, 330.0, 41), 0.012
+    wig = 2.0 * np.sin(2 * np.pi * np.stack([d, d + gap]) / 625.0)
+    fused = np.zeros_like(d)
+    for f, w in zip(prof.freqs_hz, prof.weights, strict=True):
+        scale = C_MM_PER_S / (4 * math.pi * f)
+        # Each return is wiggled at its own distance, then the phasors add.
+        phasor = np.exp(1j * (d + wig[0]) / scale) + r * np.exp(1j * (d + gap + wig[1]) / scale)
+        fused += w * (d + wig[0] + scale * np.angle(phasor * np.exp(-1j * (d + wig[0]) / scale)))
+    expected = fused - curve.correction_mm(fused) - d
+    np.testing.assert_allclose(wiggled_multipath_error_mm(gap, r, d, curve), expected, atol=1e-6)
+    # About eps(g) (1 - w_c'): the curve's slope at the fused distance removes part of it.
+    g = gap + wig[1] - wig[0]
+    first = multipath_response_mm(g) * (1.0 - curve.slope(d + wig[0]))
+    np.testing.assert_allclose(wiggled_multipath_response_mm(gap, d, curve), first, atol=0.05)
+    np.testing.assert_array_equal(wiggled_multipath_error_mm(gap, r, d, None), multipath_error_mm(gap, r))
+
+
+def test_a_second_return_beyond_the_curve_is_nan_unless_a_stand_in_is_given():
+    curve = _sine_curve(hi_mm=1100.0)
+    d, gap = np.array([900.0, 900.0]), np.array([100.0, 300.0])
+    plain = wiggled_multipath_error_mm(gap, 0.01, d, curve)
+    assert np.isfinite(plain[0]) and np.isnan(plain[1])
+    stand_in = wiggled_multipath_error_mm(gap, 0.01, d, curve, outside_mm=0.5)
+    assert stand_in[0] == plain[0]
+    w_direct = float(curve_wiggle_mm(curve, d[1:])[0])
+    eps = float(multipath_error_mm(300.0 + 0.5 - w_direct, 0.01))
+    assert stand_in[1] == pytest.approx(eps * (1.0 - float(curve.slope(900.0 + w_direct))), abs=2e-3)
 
 
 @pytest.mark.parametrize("mean", [-3.0, -0.5, 0.0, 1.0, 4.0])

@@ -202,6 +202,8 @@ class CorrectionReport:
         The depth-correction curve applied ("" if none).
     curve_sigma_mm : float
         Its stated residual, path mm.
+    depth_curve : DepthCurve or None
+        The curve itself (the multipath model wiggles both returns with it); not in :meth:`to_dict`.
     residual_path_mm : dict
         Term -> standard uncertainty of the object path relative to the
         board (mm) that is left after what was corrected (the measured error
@@ -228,10 +230,11 @@ class CorrectionReport:
     residual_path_mm: dict[str, float] = field(default_factory=dict)
     applied: dict[str, bool] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    depth_curve: DepthCurve | None = field(default=None, repr=False)
 
     def to_dict(self) -> dict[str, object]:
-        """Plain-JSON form."""
-        return {name: getattr(self, name) for name in self.__dataclass_fields__}
+        """Plain-JSON form (the curve by its ``curve`` and ``curve_sigma_mm``)."""
+        return {name: getattr(self, name) for name in self.__dataclass_fields__ if name != "depth_curve"}
 
 
 def direct_board_mask(
@@ -508,6 +511,7 @@ def correct_capture(
         capture = _apply_curve(capture, curve, to_depth)
         report.curve = curve.source or "given"
         report.curve_sigma_mm = float(curve.sigma_mm)
+        report.depth_curve = curve
     report.applied["depth_curve"] = curve is not None
     report.residual_path_mm["depth_curve"] = float(curve.sigma_mm) if curve is not None else 0.0
     work = RecordingPaths(capture)

@@ -35,7 +35,10 @@ path, so ``r >= 0``; a fit below three standard errors is not applied (the
 data say ``r = 0 +- u(r)``), one above is, with the standard deviation of its
 posterior truncated to ``r >= 0`` (:func:`constrained_strength`). A common
 error of ``t_1`` enters through :func:`gap_sensitivity`; without a determined
-position the gap is profiled instead (:mod:`.multipath_profile`).
+position the gap is profiled instead (:mod:`.multipath_profile`). Where a
+depth curve was applied, each return is wiggled at its own distance and the
+curve acts on the fused one (:func:`~.multipath_model.wiggled_multipath_error_mm`
+at both positions); the curve's ``sigma_mm`` enters ``u(r)`` and the gap.
 """
 
 from __future__ import annotations
@@ -46,13 +49,22 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import ndimage, special
+from scipy import ndimage
 
 from glassgauge.camera import undistort_normalized
 from glassgauge.capture import CaptureSet
 from glassgauge.reconstruct.corrections import CorrectionParams, CorrectionReport, drift_offset_sigma_mm
+from glassgauge.reconstruct.depth import depth_stack_to_path
+from glassgauge.reconstruct.depth_curve import DepthCurve
 from glassgauge.reconstruct.multipath_data import fit_pixels, position_difference, reference_mean_sigma_mm
-from glassgauge.reconstruct.multipath_model import multipath_error_mm, multipath_response_mm
+from glassgauge.reconstruct.multipath_model import (
+    ReturnPair,
+    curve_wiggle_mm,
+    multipath_error_mm,
+    multipath_response_mm,
+    refitted_error_mm,
+    truncated_normal_moments,
+)
 from glassgauge.reconstruct.multipath_profile import GapGeometry, diffuse_reflectance, profile_gap
 from glassgauge.reconstruct.paths import LightPaths
 from glassgauge.reconstruct.result import Reconstruction
@@ -73,21 +85,6 @@ __all__ = [
 
 F64 = NDArray[np.float64]
 Mask = NDArray[np.bool_]
-
-def truncated_normal_moments(mean: float, sigma: float) -> tuple[float, float]:
-    """Mean and standard deviation of ``N(mean, sigma^2)`` truncated to ``[0, inf)``.
-
-    With ``a = -mean / sigma`` and ``lam = phi(a) / (1 - Phi(a))``: mean
-    ``mean + sigma lam``, variance ``sigma^2 (1 + a lam - lam^2)``.
-    """
-    if not sigma > 0:
-        return max(mean, 0.0), 0.0
-    a = -mean / sigma
-    # erfcx keeps phi(a) / (1 - Phi(a)) finite for a far in the tail.
-    lam = math.sqrt(2.0 / math.pi) / float(special.erfcx(a / math.sqrt(2.0)))
-    var = 1.0 + a * lam - lam * lam
-    return mean + sigma * lam, sigma * math.sqrt(max(var, 0.0))
-
 
 def constrained_strength(
     fitted: float, sigma: float, min_significance: float = 3.0, min_strength: float = 3e-4
@@ -143,6 +140,8 @@ class MultipathEstimate:
     misfit_mm : float
         RMS of the smoothed fit residual beyond its noise, carried to the
         position-1 path, mm.
+    notes : tuple of str
+        What the report should say (a depth curve short of the second returns).
     """
 
     strength: float
@@ -155,6 +154,7 @@ class MultipathEstimate:
     fitted_sigma: float = 0.0
     model: str = "constant"
     misfit_mm: float = 0.0
+    notes: tuple[str, ...] = ()
 
     def apply(self, paths: LightPaths) -> LightPaths:
         """Light paths with ``D`` corrected."""
@@ -181,12 +181,12 @@ def _weighted_fit(design: F64, y: F64, w: F64) -> tuple[F64, F64, float]:
 
 
 def _fit_strength(
-    t1: F64, sep: F64, m: F64, var: F64, xy: tuple[F64, F64], n_iter: int = 3
+    pair: ReturnPair, m: F64, var: F64, xy: tuple[F64, F64], n_iter: int = 3
 ) -> tuple[F64, F64, str, F64]:
     """Strength field by Gauss-Newton on the exact model, constant or linear by BIC.
 
     Returns the coefficients, their covariance, the model's name and the
-    residual ``m - (eps(t_K) - eps(t_1))`` of the chosen fit.
+    residual ``m - (delta_K - delta_1)`` of the chosen fit.
     """
     w = 1.0 / var
     x_u, y_u = xy
@@ -197,29 +197,27 @@ def _fit_strength(
         for _ in range(n_iter):
             r = basis @ coef
             h = 1e-4
-            pred = multipath_error_mm(t1 + sep, r) - multipath_error_mm(t1, r)
-            slope = (multipath_error_mm(t1 + sep, r + h) - multipath_error_mm(t1, r + h) - pred) / h
+            pred = pair.difference(r)
+            slope = (pair.difference(r + h) - pred) / h
             step, cov, chi2 = _weighted_fit(basis * slope[:, None], m - pred, w)
             coef = coef + step
-        r = basis @ coef
-        res = m - (multipath_error_mm(t1 + sep, r) - multipath_error_mm(t1, r))
+        res = m - pair.difference(basis @ coef)
         chi2 = float(res @ (w * res))
         fits.append((chi2 + cols * math.log(m.size), coef, cov, name, res))
     _, coef, cov, name, res = min(fits, key=lambda fit: fit[0])
     return coef, cov, name, res
 
 
-def _block_jackknife_var(sub: tuple[F64, F64, F64, F64, tuple[F64, F64]], keep: Mask, n_blocks: int = 4) -> float:
+def _block_jackknife_var(pair: ReturnPair, m: F64, var: F64, keep: Mask, n_blocks: int = 4) -> float:
     """Block-jackknife variance of the constant strength over ``n_blocks`` x ``n_blocks`` image tiles.
 
     Neighbouring pixels share errors the frame spread does not show (mixed
     pixels along the rims, the fill's edges, the reference's smoothing); leaving
     out one tile at a time shows them.
     """
-    t1, sep, m, var, _ = sub
     rows, cols = np.nonzero(keep)
     tile = (rows * n_blocks // keep.shape[0]) * n_blocks + cols * n_blocks // keep.shape[1]
-    x = multipath_response_mm(t1 + sep) - multipath_response_mm(t1)
+    x = pair.response()
     w = 1.0 / var
     values = []
     for b in np.unique(tile):
@@ -255,19 +253,27 @@ def _misfit_var(res: F64, var: F64, ok: Mask, sigma_px: float) -> float:
     return excess if excess > 2.0 * float(np.mean(noise_smooth[inside])) * math.sqrt(2.0 / n_eff) else 0.0
 
 
-def gap_sensitivity(t1: F64, sep: F64, m: F64, var: F64, step_mm: float = 1.0) -> float:
+def gap_sensitivity(
+    t1: F64,
+    sep: F64,
+    m: F64,
+    var: F64,
+    step_mm: float = 1.0,
+    *,
+    paths_mm: tuple[F64, F64] | None = None,
+    curve: DepthCurve | None = None,
+) -> float:
     """``d mean(eps(t_1; r(t_1))) / d t_1`` with ``r`` refitted to ``m`` at every gap: path mm per mm of gap.
 
     To first order ``r = sum w dG m / sum w dG^2`` (``dG = G(t_1 + sep) - G(t_1)``)
     and ``eps = r G(t_1)``, so a common gap error ``dt`` moves the predicted
     error by ``eps (G'/G - dG'/dG) dt``; evaluated by a central difference.
+    With ``curve`` (and the direct paths ``paths_mm`` at positions 1 and K)
+    ``G`` is the wiggled response (:func:`wiggled_multipath_response_mm`).
     """
-    w = 1.0 / var
-    ends = []
-    for dt in (-step_mm, step_mm):
-        x = multipath_response_mm(t1 + dt + sep) - multipath_response_mm(t1 + dt)
-        r = float(np.sum(w * x * m) / max(float(np.sum(w * x * x)), 1e-300))
-        ends.append(r * float(np.mean(multipath_response_mm(t1 + dt))))
+    d1, dk = (np.zeros_like(t1), np.zeros_like(t1)) if paths_mm is None else paths_mm
+    pair = ReturnPair(t1, t1 + sep, d1, dk, curve)
+    ends = [refitted_error_mm(pair.shifted(dt), m, var) for dt in (-step_mm, step_mm)]
     return (ends[1] - ends[0]) / (2.0 * step_mm)
 
 
@@ -291,6 +297,7 @@ def estimate_multipath(
     difference: tuple[F64, F64] | None = None,
     offset_sigma_mm: float = 0.0,
     gap_sigma_mm: float = 0.0,
+    curve: DepthCurve | None = None,
     min_px: int = 200,
     clip_sigma: float = 4.0,
     misfit_sigma_px: float = 4.0,
@@ -318,6 +325,11 @@ def estimate_multipath(
         Standard uncertainty of a common error of ``t_1`` (the position's,
         e.g. a distance cue's), mm; enters the residual through
         ``d eps(t_1; r(t_1)) / d t_1`` (:func:`gap_sensitivity`).
+    curve : DepthCurve, optional
+        The depth curve applied to the capture: both returns are then
+        wiggled at their own distances and the curve acts on the fused
+        distance (:func:`wiggled_multipath_error_mm`); its ``sigma_mm``
+        enters ``u(r)`` (four distances in ``m``) and the gap (two).
     min_px : int
         Fewest usable pixels.
     clip_sigma : float
@@ -336,62 +348,113 @@ def estimate_multipath(
     if not bool(rec.position_determined):
         return None
     m, var = position_difference(capture, paths) if difference is None else difference
-    b1 = np.asarray(paths.board1_mm)
-    sep = np.linalg.norm(np.asarray(paths.board_mm)[-1] - b1, axis=-1)
-    t1 = np.linalg.norm(b1 - np.asarray(rec.back_mm), axis=-1)
-    ok = np.asarray(rec.valid, bool) & np.isfinite(m) & np.isfinite(t1) & np.isfinite(sep)
+    full = _pair_of(capture, paths, rec, curve)
+    ok = np.asarray(rec.valid, bool) & np.isfinite(m) & np.isfinite(full.response())
     ok &= np.isfinite(var) & (var > 0)
     if measured is not None:
         ok &= np.asarray(measured, dtype=bool)
     if ok.sum() < min_px:
         return None
-    dg = multipath_response_mm(t1 + sep) - multipath_response_mm(t1)
+    dg = full.response()
     keep = fit_pixels(m, var, ok, clip_sigma)
     # Below 1 mm of dG per unit strength the positions cannot tell a 1 % return from the noise.
     if keep.sum() < min_px or float(np.sqrt(np.mean(dg[keep] ** 2))) < 1.0:
         return None
     xy = _image_coords(capture)
-    sub = (t1[keep], sep[keep], m[keep], var[keep], (xy[0][keep], xy[1][keep]))
-    coef, cov, model, res = _fit_strength(*sub)
-    mean_basis = np.array([1.0, float(np.mean(sub[4][0])), float(np.mean(sub[4][1]))])[: coef.size]
+    pair = ReturnPair(full.t1[keep], full.tk[keep], full.d1[keep], full.dk[keep], curve, full.outside_mm)
+    mk, vk, xyk = m[keep], var[keep], (xy[0][keep], xy[1][keep])
+    coef, cov, model, res = _fit_strength(pair, mk, vk, xyk)
+    mean_basis = np.array([1.0, float(np.mean(xyk[0])), float(np.mean(xyk[1]))])[: coef.size]
     fitted = float(mean_basis @ coef)
-    jackknife = _block_jackknife_var(sub, keep) if model == "constant" else 0.0
+    jackknife = _block_jackknife_var(pair, mk, vk, keep) if model == "constant" else 0.0
     sig_stat2 = max(float(mean_basis @ cov @ mean_basis), jackknife)
-    # A common offset between the positions' paths (drift fits, the references' smoothed noise) looks like
-    # r times the mean of dG.
-    offset = math.hypot(offset_sigma_mm, reference_mean_sigma_mm(capture, keep))
+    # A common offset between the positions' paths (drift fits, the references' smoothed noise, the depth
+    # curve's error at the four distances) looks like r times the mean of dG.
+    curve_sigma = 0.0 if curve is None else float(curve.sigma_mm)
+    offset = math.hypot(math.hypot(offset_sigma_mm, reference_mean_sigma_mm(capture, keep)), 2.0 * curve_sigma)
     sig_off = offset / max(abs(float(np.mean(dg[keep]))), 1e-9)
     fitted_sigma = math.sqrt(sig_stat2 + sig_off**2)
     strength, strength_sigma = constrained_strength(fitted, fitted_sigma)
-    g1 = multipath_response_mm(t1)
-    g_typ = float(np.sqrt(np.mean(g1[ok] ** 2)))
+    g_typ = float(np.sqrt(np.mean(full.response(last=False)[ok] ** 2)))
     # The misfit of m (differences of the two positions' errors): where a return is applied, a varying
     # strength, carried to the position-1 path by G(t1) / dG; where none is, half its variance (one position's).
     lever = g_typ / max(float(np.sqrt(np.mean(dg[keep] ** 2))), 1e-9)
-    misfit = math.sqrt(_misfit_var(res, sub[3], keep, misfit_sigma_px)) * (lever if strength > 0 else math.sqrt(0.5))
-    # A common error of the gap moves the strength the fit finds and the error it predicts (applied fits only).
-    gap_term = abs(gap_sensitivity(sub[0], sub[1], sub[2], sub[3])) * gap_sigma_mm if strength > 0 else 0.0
-    residual = math.hypot(math.hypot(strength_sigma * g_typ, misfit), gap_term)
-    uncorrected = math.hypot(math.hypot(strength, strength_sigma) * g_typ, misfit)
+    misfit = math.sqrt(_misfit_var(res, vk, keep, misfit_sigma_px)) * (lever if strength > 0 else math.sqrt(0.5))
+    # A common error of the gap (and of W(D + t) - W(D), the curve's at two distances) moves the strength the
+    # fit finds and the error it predicts (applied fits only).
+    gap_sigma = math.hypot(gap_sigma_mm, math.sqrt(2.0) * curve_sigma)
+    ends = [refitted_error_mm(pair.shifted(dt), mk, vk) for dt in (-1.0, 1.0)] if strength > 0 else [0.0, 0.0]
+    gap_term = abs(ends[1] - ends[0]) / 2.0 * gap_sigma
+    beyond, notes = _beyond_curve(pair, mk, vk)
+    residual = math.hypot(math.hypot(strength_sigma * g_typ, misfit), math.hypot(gap_term, beyond))
+    uncorrected = math.hypot(math.hypot(strength, strength_sigma) * g_typ, math.hypot(misfit, beyond))
     field = np.full(m.shape, strength)
     if model == "linear" and strength > 0:
         field = coef[0] + coef[1] * xy[0] + coef[2] * xy[1]
     valid = np.asarray(rec.valid, bool)
     region = np.isfinite(np.asarray(paths.path_mm)) & valid
-    gap = _gap_everywhere(t1, np.isfinite(t1) & valid, region, xy)
-    correction = np.where(np.isfinite(gap), multipath_error_mm(np.nan_to_num(gap), field), 0.0)
+    gap_known = _gap_everywhere(full.t1, np.isfinite(full.t1) & valid, region, xy)
+    gap = np.nan_to_num(gap_known)
+    at_1 = replace(full, t1=gap, d1=np.nan_to_num(full.d1)).error(field)
+    # A direct path beyond the curve's range: the error without the interaction.
+    at_1 = np.where(np.isfinite(at_1), at_1, multipath_error_mm(gap, field))
     return MultipathEstimate(
         strength=strength,
         strength_sigma=strength_sigma,
         residual_mm=residual,
-        correction_mm=correction,
+        correction_mm=np.where(np.isfinite(gap_known), at_1, 0.0),
         n_px=int(keep.sum()),
         uncorrected_mm=uncorrected,
         fitted=fitted,
         fitted_sigma=fitted_sigma,
         model=model,
         misfit_mm=misfit,
+        notes=notes,
     )
+
+
+def _pair_of(capture: CaptureSet, paths: LightPaths, rec: Reconstruction, curve: DepthCurve | None) -> ReturnPair:
+    """Every pixel's gaps ``t_1 = |B_1 - A_2|`` and ``t_K = t_1 + |B_K - B_1|``, direct paths and the curve.
+
+    Where a second return's path is beyond the curve, its wiggle is taken as
+    the middle of the curve's values (:func:`_beyond_curve` bounds the rest).
+    """
+    b1 = np.asarray(paths.board1_mm)
+    sep = np.linalg.norm(np.asarray(paths.board_mm)[-1] - b1, axis=-1)
+    t1 = np.linalg.norm(b1 - np.asarray(rec.back_mm), axis=-1)
+    d1 = np.asarray(paths.path_mm, dtype=np.float64)
+    if curve is None:
+        return ReturnPair(t1, t1 + sep, d1, np.zeros_like(d1))
+    dk = depth_stack_to_path(capture.positions[-1].object.depth_mm, capture.sensor)[0]
+    middle = 0.5 * (float(np.max(curve.error_mm)) + float(np.min(curve.error_mm)))
+    return ReturnPair(t1, t1 + sep, d1, np.asarray(dk, dtype=np.float64), curve, middle)
+
+
+def _beyond_curve(pair: ReturnPair, m: F64, var: F64) -> tuple[float, tuple[str, ...]]:
+    """Standard uncertainty of the position-1 error where second returns lie beyond the curve, mm, and a note.
+
+    There ``W(D + t)`` is unknown; a range-periodic error beyond the
+    calibrated range is taken to stay within the curve's values: ``W`` is
+    the middle of them, +- half their range (rectangular), and the
+    first-order refit at both ends gives the position-1 error's range.
+    """
+    curve = pair.curve
+    if curve is None or pair.outside_mm is None:
+        return 0.0, ()
+    hi = curve.range_mm[1]
+    far = np.isnan(curve_wiggle_mm(curve, pair.dk + pair.tk)) | np.isnan(curve_wiggle_mm(curve, pair.d1 + pair.t1))
+    if not far.any():
+        return 0.0, ()
+    half = 0.5 * (float(np.max(curve.error_mm)) - float(np.min(curve.error_mm)))
+    ends = [refitted_error_mm(replace(pair, outside_mm=pair.outside_mm + s * half), m, var) for s in (-1.0, 1.0)]
+    bound = abs(ends[1] - ends[0]) / (2.0 * math.sqrt(3.0))
+    longest = float(np.percentile((pair.dk + pair.tk)[far], 95))
+    note = (
+        f"the depth curve ends at {hi:.0f} mm, short of the second return's path (up to {longest:.0f} mm) at "
+        f"{float(np.mean(far)):.0%} of the multipath fit's pixels: its wiggling there is taken as the curve's "
+        f"middle +- {half:.2f} mm, +-{bound:.3f} mm of path in the budget (a sweep over the longer paths removes it)"
+    )
+    return bound, (note,)
 
 
 def correct_multipath(
@@ -463,7 +526,14 @@ def _fit_into_report(
     offset = drift_offset_sigma_mm(capture, report)
     gap_sigma = float(rec.position_std_mm) if math.isfinite(float(rec.position_std_mm)) else 0.0
     mp = estimate_multipath(
-        capture, paths, rec, measured=inputs[0], difference=inputs[1], offset_sigma_mm=offset, gap_sigma_mm=gap_sigma
+        capture,
+        paths,
+        rec,
+        measured=inputs[0],
+        difference=inputs[1],
+        offset_sigma_mm=offset,
+        gap_sigma_mm=gap_sigma,
+        curve=report.depth_curve,
     )
     if mp is None:
         if not any(note.startswith("multipath not fitted") for note in report.notes):
@@ -472,6 +542,8 @@ def _fit_into_report(
     report.multipath_strength = mp.strength
     report.multipath_strength_sigma = mp.strength_sigma
     report.multipath_model = mp.model
+    # The refit's notes replace the first fit's (same opening, numbers of the refined gap).
+    report.notes[:] = [n for n in report.notes if not any(n[:40] == note[:40] for note in mp.notes)] + list(mp.notes)
     if not params.multipath:
         # Not corrected: the fitted error itself (and its uncertainty) goes to the budget.
         report.residual_path_mm["multipath"] = max(mp.uncorrected_mm, report.residual_path_mm.get("multipath", 0.0))
