@@ -16,6 +16,7 @@ from glassgauge.metrics import coverage, thickness_error_stats
 from glassgauge.patterns.board import fit_plane_robust
 from glassgauge.patterns.spec import BoardPatternSpec
 from glassgauge.pipeline import MeasureParams, measure
+from glassgauge.reconstruct.depth_curve import fit_depth_curve
 from glassgauge.reconstruct.wiggle import WiggleEvidence, position_slope
 from glassgauge.simulate import SensorSpec, builtin_scene, simulate_capture
 from glassgauge.simulate.sensor_errors import apply_preset
@@ -122,3 +123,26 @@ def test_an_undetected_wiggle_enters_as_its_detection_limit_and_stays_small():
     st, cov, budget = _measured(_capture(0.0, "ideal"))
     assert 0.0 < budget["wiggle_uncalibrated"] < 0.5 * budget["combined"]
     assert not math.isnan(st["rmse_mm"]) and cov > 0.9
+
+
+def test_depth_curve_sigma_holds_noise_that_neighbouring_pixels_share():
+    # A fronto-parallel board at 800-1100 mm in 25 mm steps, ranges with a wiggle and noise common to 4 x 4
+    # pixel blocks: the pixels of a bin are not independent, the bins' own scatter shows it.
+    rays = pixel_rays(SMALL_CAMERA)
+    stages = np.arange(0.0, 300.0, 25.0)
+    rng = np.random.default_rng(3)
+    maps = []
+    for s in stages:
+        true = (800.0 + s) / rays[..., 2]
+        block = np.kron(rng.normal(0.0, 0.5, (27, 32)), np.ones((4, 4)))[: rays.shape[0], : rays.shape[1]]
+        maps.append(true + 2.0 * np.sin(2 * np.pi * true / 625.0) + block)
+    curve = fit_depth_curve(maps, stages, rays)
+    # Its error against the simulated wiggle, up to the constant that is degenerate with the board distance.
+    true_d = curve.distance_mm.copy()
+    for _ in range(20):
+        true_d = curve.distance_mm - 2.0 * np.sin(2 * np.pi * true_d / 625.0)
+    err = curve.error_mm - (curve.distance_mm - true_d)
+    rms = float(np.sqrt(np.mean((err - np.mean(err)) ** 2)))
+    # (The per-pixel estimate rms / sqrt(n) alone states 0.55 times the error here; noise shared over more than
+    # a bin is not seen by either.)
+    assert 0.65 * rms <= curve.sigma_mm <= 2.5 * rms

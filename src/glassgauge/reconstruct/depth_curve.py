@@ -330,7 +330,27 @@ def fit_depth_curve(
         inside = (dm >= table_d[0]) & (dm <= table_d[-1])
         res = er[inside] - pred[inside]
         resid_rms = float(1.4826 * np.median(np.abs(res - np.median(res))))
-    # Per-bin uncertainty: the scatter over the pixels of a bin, averaged down, and the smoothing's bias.
+    # Per-bin uncertainty: the scatter over the pixels of a bin, averaged down, or the bins' own scatter.
     n_per_bin = max(float(np.median(counts[counts >= need])), 1.0)
-    sigma = math.sqrt(resid_rms**2 / n_per_bin)
+    sigma = max(math.sqrt(resid_rms**2 / n_per_bin), _bin_scatter_sigma(med, smooth_bins))
     return DepthCurve(table_d, table_w, sigma, source)
+
+
+def _bin_scatter_sigma(medians: F64, smooth_bins: float) -> float:
+    """Standard uncertainty of the smoothed curve from the scatter of its bins' medians, mm.
+
+    The wiggle varies over hundreds of mm, so the second difference of
+    neighbouring 5 mm bins, ``m_{i-1} - 2 m_i + m_{i+1}``, is their noise
+    (variance ``6 sigma_bin^2``) whatever the pixels share (the per-pixel
+    estimate ``rms / sqrt(n)`` assumes they share nothing: on the bench's
+    256 x 212 sweep it was 0.010 mm, the bins scatter by 0.028 mm). The
+    Gaussian smoothing of ``s`` bins then leaves ``sigma_bin sqrt(sum k^2)``,
+    ``sum k^2 = 1 / (2 sqrt(pi) s)``. Noise that the pixels of several
+    neighbouring bins share (over more than ~5 mm of range) is not seen.
+    """
+    second = medians[:-2] - 2.0 * medians[1:-1] + medians[2:]
+    second = second[np.isfinite(second)]
+    if second.size < 3:
+        return 0.0
+    sigma_bin = math.sqrt(float(np.mean(second**2)) / 6.0)
+    return sigma_bin * (math.sqrt(1.0 / (2.0 * math.sqrt(math.pi) * smooth_bins)) if smooth_bins > 0.5 else 1.0)
