@@ -28,9 +28,13 @@ reflectance and the board's albedo vary slowly over the object); the linear
 one is kept only when it lowers the BIC. Since ``G(t_K) - G(t_1)`` is almost
 the same at every pixel, a residual offset between the two positions' object
 recordings (the drift fits' standard errors) is indistinguishable from ``r``:
-its standard uncertainty enters ``u(r)``, and so does that of the smoothed
-references' noise averaged over the object (:func:`reference_mean_sigma_mm`),
-which is common to the pixels as well. A second return only lengthens a
+its standard uncertainty enters ``u(r)``. The smoothed references' noise
+averaged over the object (:func:`reference_mean_sigma_mm`) is added to the
+noise model's variance; the tile jackknife, taken where it is larger, holds
+it already (the smoothing spans a few pixels, a tile tens). The fit's misfit
+(the smoothed residual beyond its noise) is carried to the position-1 path
+as half its variance: a strength varying over the object is the linear
+field's to show. A second return only lengthens a
 path, so ``r >= 0``; a fit below three standard errors is not applied (the
 data say ``r = 0 +- u(r)``), one above is, with the standard deviation of its
 posterior truncated to ``r >= 0`` (:func:`constrained_strength`). A common
@@ -123,7 +127,8 @@ class MultipathEstimate:
         Its standard uncertainty.
     residual_mm : float
         Standard uncertainty of the corrected position-1 path, mm:
-        ``u(r)`` times the RMS of ``G(t_1)`` and the model's misfit.
+        ``u(r)`` times the RMS of ``G(t_1)``, the model's misfit, the gap's
+        and the curve's terms.
     correction_mm : ndarray, shape (H, W)
         ``eps(t_1; r)``, subtracted from ``D`` (0 where the gap is unknown).
     n_px : int
@@ -367,19 +372,20 @@ def estimate_multipath(
     mean_basis = np.array([1.0, float(np.mean(xyk[0])), float(np.mean(xyk[1]))])[: coef.size]
     fitted = float(mean_basis @ coef)
     jackknife = _block_jackknife_var(pair, mk, vk, keep) if model == "constant" else 0.0
-    sig_stat2 = max(float(mean_basis @ cov @ mean_basis), jackknife)
-    # A common offset between the positions' paths (drift fits, the references' smoothed noise, the depth
-    # curve's error at the four distances) looks like r times the mean of dG.
+    mean_dg = max(abs(float(np.mean(dg[keep]))), 1e-9)
+    # The tile jackknife holds what neighbouring pixels share, the references' smoothed noise too (correlated
+    # over a few pixels, the tiles span tens): the larger of it and the noise model with that noise. Common
+    # offsets between the positions (drift fits, the curve's error at four distances) look like r mean(dG).
+    ref_r = reference_mean_sigma_mm(capture, keep) / mean_dg
+    sig_stat2 = max(float(mean_basis @ cov @ mean_basis) + ref_r**2, jackknife)
     curve_sigma = 0.0 if curve is None else float(curve.sigma_mm)
-    offset = math.hypot(math.hypot(offset_sigma_mm, reference_mean_sigma_mm(capture, keep)), 2.0 * curve_sigma)
-    sig_off = offset / max(abs(float(np.mean(dg[keep]))), 1e-9)
+    sig_off = math.hypot(offset_sigma_mm, 2.0 * curve_sigma) / mean_dg
     fitted_sigma = math.sqrt(sig_stat2 + sig_off**2)
     strength, strength_sigma = constrained_strength(fitted, fitted_sigma)
     g_typ = float(np.sqrt(np.mean(full.response(last=False)[ok] ** 2)))
-    # The misfit of m (differences of the two positions' errors): where a return is applied, a varying
-    # strength, carried to the position-1 path by G(t1) / dG; where none is, half its variance (one position's).
-    lever = g_typ / max(float(np.sqrt(np.mean(dg[keep] ** 2))), 1e-9)
-    misfit = math.sqrt(_misfit_var(res, vk, keep, misfit_sigma_px)) * (lever if strength > 0 else math.sqrt(0.5))
+    # The misfit of m (the smoothed residual beyond its noise): a strength varying over the object is the
+    # linear field's to show, so what is left is a difference of the two positions' paths, half of it each.
+    misfit = math.sqrt(0.5 * _misfit_var(res, vk, keep, misfit_sigma_px))
     # A common error of the gap (and of W(D + t) - W(D), the curve's at two distances) moves the strength the
     # fit finds and the error it predicts (applied fits only).
     gap_sigma = math.hypot(gap_sigma_mm, math.sqrt(2.0) * curve_sigma)

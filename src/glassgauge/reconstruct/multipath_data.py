@@ -43,8 +43,9 @@ def reference_mean_sigma_mm(capture: CaptureSet, region: Mask, sigma_px: float =
     The smoothed departure is ``sum_j K_ij n_j / den_i``; its mean over the
     region ``sum_j c_j n_j`` with ``c = K * (1_region / den) / N`` has the
     variance ``sum_j c_j^2 sigma_j^2`` (``sigma_j`` the reference's frame
-    spread). The noise is common to the region, so neither the per-pixel
-    variance of ``m`` nor the tile jackknife holds it; the two positions add.
+    spread). The per-pixel variance of ``m`` does not hold it; a tile
+    jackknife over tiles much wider than the smoothing does (each tile's
+    share is independent). The two positions add.
     """
     n, total = int(region.sum()), 0.0
     for pos in (capture.positions[0], capture.positions[-1]):
