@@ -32,9 +32,10 @@ its standard uncertainty enters ``u(r)``. The smoothed references' noise
 averaged over the object (:func:`reference_mean_sigma_mm`) is added to the
 noise model's variance; the tile jackknife, taken where it is larger, holds
 it already (the smoothing spans a few pixels, a tile tens). The fit's misfit
-(the smoothed residual beyond its noise) is carried to the position-1 path
-as half its variance: a strength varying over the object is the linear
-field's to show. A second return only lengthens a
+(the smoothed residual beyond its noise) has no known cause: where a return
+is applied it is carried to the position-1 path as a varying strength, by
+``RMS G(t_1) / RMS dG`` (the larger choice), else as half its variance. A
+second return only lengthens a
 path, so ``r >= 0``; a fit below three standard errors is not applied (the
 data say ``r = 0 +- u(r)``), one above is, with the standard deviation of its
 posterior truncated to ``r >= 0`` (:func:`constrained_strength`). A common
@@ -69,7 +70,7 @@ from glassgauge.reconstruct.multipath_model import (
     refitted_error_mm,
     truncated_normal_moments,
 )
-from glassgauge.reconstruct.multipath_profile import GapGeometry, diffuse_reflectance, profile_gap
+from glassgauge.reconstruct.multipath_profile import correct_by_profile
 from glassgauge.reconstruct.paths import LightPaths
 from glassgauge.reconstruct.result import Reconstruction
 
@@ -89,8 +90,6 @@ __all__ = [
 
 F64 = NDArray[np.float64]
 
-#: A path correction below this (mm; a twentieth of the smallest depth-noise term) is not applied.
-_NEGLIGIBLE_PATH_MM = 0.002
 Mask = NDArray[np.bool_]
 
 def constrained_strength(
@@ -386,9 +385,10 @@ def estimate_multipath(
     fitted_sigma = math.sqrt(sig_stat2 + sig_off**2)
     strength, strength_sigma = constrained_strength(fitted, fitted_sigma)
     g_typ = float(np.sqrt(np.mean(full.response(last=False)[ok] ** 2)))
-    # The misfit of m (the smoothed residual beyond its noise): a strength varying over the object is the
-    # linear field's to show, so what is left is a difference of the two positions' paths, half of it each.
-    misfit = math.sqrt(0.5 * _misfit_var(res, vk, keep, misfit_sigma_px))
+    # The misfit of m: its cause is not known, so an applied return's is carried as a varying strength (by
+    # G / dG, the larger; half its variance left pmma12 at coverage 0.909 with an exact curve), else as half.
+    lever = g_typ / max(float(np.sqrt(np.mean(dg[keep] ** 2))), 1e-9) if strength > 0 else math.sqrt(0.5)
+    misfit = math.sqrt(_misfit_var(res, vk, keep, misfit_sigma_px)) * lever
     # A common error of the gap (and of W(D + t) - W(D), the curve's at two distances) moves the strength the
     # fit finds and the error it predicts (applied fits only).
     gap_sigma = math.hypot(gap_sigma_mm, math.sqrt(2.0) * curve_sigma)
@@ -511,7 +511,7 @@ def correct_multipath(
     """
     inputs = (np.isfinite(np.asarray(unfilled.path_mm)), position_difference(capture, paths))
     if not bool(rec.position_determined):
-        return _correct_by_profile(solve, capture, rec, (unfilled, paths), report, params, inputs)
+        return correct_by_profile(solve, capture, rec, (unfilled, paths), report, params, inputs)
     mp = _fit_into_report(capture, paths, rec, report, params, inputs)
     if mp is None or not np.any(mp.correction_mm):
         return rec, unfilled, paths
@@ -560,47 +560,3 @@ def _fit_into_report(
     report.residual_path_mm["multipath"] = mp.residual_mm
     report.applied["multipath"] = bool(np.any(mp.correction_mm))
     return mp
-
-
-def _correct_by_profile(
-    solve: Callable[[LightPaths], Reconstruction],
-    capture: CaptureSet,
-    rec: Reconstruction,
-    both: tuple[LightPaths, LightPaths],
-    report: CorrectionReport,
-    params: CorrectionParams,
-    inputs: tuple[Mask, tuple[F64, F64]],
-) -> tuple[Reconstruction, LightPaths, LightPaths]:
-    """The profile over the position mode, written to the report and (``params.multipath``) corrected and solved."""
-    unfilled, paths = both
-    m, var = inputs[1]
-    valid = np.asarray(rec.valid, bool)
-    fit = fit_pixels(m, var, valid & inputs[0] & np.isfinite(m) & np.isfinite(var) & (var > 0))
-    offset = math.hypot(drift_offset_sigma_mm(capture, report), reference_mean_sigma_mm(capture, fit))
-    cap = params.multipath_max_strength
-    r_max = diffuse_reflectance(float(rec.n)) if cap is None else float(cap)
-    geo = GapGeometry.from_solution(paths, rec)
-    prof = profile_gap(geo, inputs[1], fit, r_max, offset_sigma_mm=offset)
-    if prof is None:
-        report.notes.append("multipath not fitted (position not determined and too few pixels for its profile)")
-        return rec, unfilled, paths
-    lo, hi = prof.strength_range
-    report.multipath_strength = prof.strength
-    report.multipath_strength_sigma = max(hi - prof.strength, prof.strength - lo) / 1.96
-    report.multipath_model = "profile"
-    report.notes.append(
-        f"multipath with the position not determined: the data allow a mean gap of {prof.gap_range_mm[0]:.0f}-"
-        f"{prof.gap_range_mm[1]:.0f} mm and r = {lo:.4f}-{hi:.4f} (r_max {prof.max_strength:.3f}); the position-1 "
-        f"path error is corrected by the best fit's, +-{prof.bound_mm:.2f} mm (RMS) the 95 % bound of the rest"
-    )
-    if not params.multipath:
-        worst = (np.abs(prof.correction_mm) + prof.deviation_mm)[valid]
-        report.residual_path_mm["multipath"] = float(np.sqrt(np.mean(worst**2))) / 1.96 if worst.size else 0.0
-        return rec, unfilled, paths
-    report.residual_path_mm["multipath"] = prof.bound_mm / 1.96
-    if float(np.max(np.abs(prof.correction_mm))) < _NEGLIGIBLE_PATH_MM:
-        # The best fit moves no path by a resolvable amount: solving again would give the same thickness.
-        return rec, unfilled, paths
-    report.applied["multipath"] = True
-    fixed = replace(paths, path_mm=np.asarray(paths.path_mm) - prof.correction_mm)
-    return solve(fixed), replace(unfilled, path_mm=np.asarray(unfilled.path_mm) - prof.correction_mm), fixed

@@ -50,17 +50,23 @@ at most 1 (the mirrored board fills at most the hemisphere).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
 from glassgauge import tof
+from glassgauge.capture import CaptureSet
+from glassgauge.reconstruct.corrections import CorrectionParams, CorrectionReport, drift_offset_sigma_mm
+from glassgauge.reconstruct.multipath_data import fit_pixels, reference_mean_sigma_mm
 from glassgauge.reconstruct.multipath_model import multipath_error_mm, multipath_response_mm
 from glassgauge.reconstruct.paths import LightPaths
 from glassgauge.reconstruct.result import Reconstruction
 
-__all__ = ["GapGeometry", "PositionProfile", "diffuse_reflectance", "gap_determination", "profile_gap"]
+__all__ = [
+    "GapGeometry", "PositionProfile", "correct_by_profile", "diffuse_reflectance", "gap_determination", "profile_gap",
+]
 
 F64 = NDArray[np.float64]
 Mask = NDArray[np.bool_]
@@ -69,6 +75,9 @@ Mask = NDArray[np.bool_]
 _Q95 = 3.841
 
 _C_MM_PER_S = tof.SPEED_OF_LIGHT_MM_S
+
+#: A path correction below this (mm; a twentieth of the smallest depth-noise term) is not applied.
+_NEGLIGIBLE_PATH_MM = 0.002
 
 
 def diffuse_reflectance(n: float, n_angles: int = 2001) -> float:
@@ -396,3 +405,53 @@ def gap_determination(rec: Reconstruction, multipath_mm: float, tol_mm: float) -
         "or use a retroreflective board"
     )
     return replace(rec, thickness_determined=False, not_determined_reason=reason)
+
+
+def correct_by_profile(
+    solve: Callable[[LightPaths], Reconstruction],
+    capture: CaptureSet,
+    rec: Reconstruction,
+    both: tuple[LightPaths, LightPaths],
+    report: CorrectionReport,
+    params: CorrectionParams,
+    inputs: tuple[Mask, tuple[F64, F64]],
+) -> tuple[Reconstruction, LightPaths, LightPaths]:
+    """The profile over the position mode, written to the report and (``params.multipath``) corrected and solved.
+
+    ``both`` are the light paths before and after the hole fill, ``inputs``
+    the measured (unfilled) pixels and the positions' difference ``m`` with
+    its variance (:func:`glassgauge.reconstruct.multipath_data.position_difference`).
+    Returns the final solve and both sets of paths, corrected.
+    """
+    unfilled, paths = both
+    m, var = inputs[1]
+    valid = np.asarray(rec.valid, bool)
+    fit = fit_pixels(m, var, valid & inputs[0] & np.isfinite(m) & np.isfinite(var) & (var > 0))
+    offset = math.hypot(drift_offset_sigma_mm(capture, report), reference_mean_sigma_mm(capture, fit))
+    cap = params.multipath_max_strength
+    r_max = diffuse_reflectance(float(rec.n)) if cap is None else float(cap)
+    geo = GapGeometry.from_solution(paths, rec)
+    prof = profile_gap(geo, inputs[1], fit, r_max, offset_sigma_mm=offset)
+    if prof is None:
+        report.notes.append("multipath not fitted (position not determined and too few pixels for its profile)")
+        return rec, unfilled, paths
+    lo, hi = prof.strength_range
+    report.multipath_strength = prof.strength
+    report.multipath_strength_sigma = max(hi - prof.strength, prof.strength - lo) / 1.96
+    report.multipath_model = "profile"
+    report.notes.append(
+        f"multipath with the position not determined: the data allow a mean gap of {prof.gap_range_mm[0]:.0f}-"
+        f"{prof.gap_range_mm[1]:.0f} mm and r = {lo:.4f}-{hi:.4f} (r_max {prof.max_strength:.3f}); the position-1 "
+        f"path error is corrected by the best fit's, +-{prof.bound_mm:.2f} mm (RMS) the 95 % bound of the rest"
+    )
+    if not params.multipath:
+        worst = (np.abs(prof.correction_mm) + prof.deviation_mm)[valid]
+        report.residual_path_mm["multipath"] = float(np.sqrt(np.mean(worst**2))) / 1.96 if worst.size else 0.0
+        return rec, unfilled, paths
+    report.residual_path_mm["multipath"] = prof.bound_mm / 1.96
+    if float(np.max(np.abs(prof.correction_mm))) < _NEGLIGIBLE_PATH_MM:
+        # The best fit moves no path by a resolvable amount: solving again would give the same thickness.
+        return rec, unfilled, paths
+    report.applied["multipath"] = True
+    fixed = replace(paths, path_mm=np.asarray(paths.path_mm) - prof.correction_mm)
+    return solve(fixed), replace(unfilled, path_mm=np.asarray(unfilled.path_mm) - prof.correction_mm), fixed
