@@ -199,6 +199,8 @@ def test_profile_range_holds_the_true_error_for_an_unknown_position(true_r: floa
     assert prof.gap_range_mm[0] <= float(np.mean(t1)) <= prof.gap_range_mm[1]
     # No return fits every position (r = 0); a return rules out the gaps where dG has the wrong sign.
     assert (prof.n_accepted == prof.n_positions) if true_r == 0 else (prof.n_accepted < prof.n_positions)
+    # Without a return seen nothing is corrected (the range from 0 is the uncertainty); a return is corrected.
+    assert (not prof.correction_mm.any() and prof.strength == 0.0) if true_r == 0 else prof.strength > 0.0
 
 
 def test_profile_position_mode_keeps_the_in_glass_segment():

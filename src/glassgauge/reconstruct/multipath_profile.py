@@ -26,7 +26,10 @@ vanishes, and its curvature there inflated the accepted range from 0.8 to
 tile jackknife's ratio to the formal variance of ``r`` (neighbouring pixels
 share errors), a pair ``(k, r)`` is accepted where ``(chi^2(k, r) -
 chi^2_min) / B <= q`` (``q = 3.84``, 95 % for one parameter). The
-correction is the best pair's ``eps(t_1; r)``, and the largest departure
+correction is the best pair's ``eps(t_1; r)`` where no return (``r = 0``)
+is rejected at 3 sigma (``chi^2`` 9 above the best at every position), and
+none otherwise (the best fit of the noise moved an ideal plate tilted by 20
+degrees by 0.33 mm); the largest departure
 from it over the accepted pairs, divided by 1.96, is its standard
 uncertainty, so that the 95 % interval holds every accepted pair (the
 convention of the solver's bounded position, ``solver_default._spread``;
@@ -67,6 +70,9 @@ Mask = NDArray[np.bool_]
 
 #: 95 % quantile of chi^2 with one degree of freedom.
 _Q95 = 3.841
+
+#: chi^2 rise of no return (r = 0) over the best fit above which a return counts as seen (3 sigma, one parameter).
+_Q_SIGNIFICANT = 9.0
 
 _C_MM_PER_S = tof.SPEED_OF_LIGHT_MM_S
 
@@ -355,6 +361,10 @@ def _accepted_range(
     lo = np.min(np.where(has, np.fmin(*ends), np.inf), axis=0)
     hi = np.max(np.where(has, np.fmax(*ends), -np.inf), axis=0)
     k_best, j_best = np.unravel_index(int(np.argmin(chi2)), chi2.shape)
+    if float(np.min(delta[:, 0])) < _Q_SIGNIFICANT:
+        # No return is seen (r = 0 fits at some position within 3 sigma): nothing is corrected, and the
+        # range from 0 is the uncertainty (a best fit of the noise moved a tilted ideal plate by 0.33 mm).
+        k_best, j_best = int(np.argmin(chi2[:, 0])), 0
     gap_best = gaps[k_best]
     at_best = multipath_error_mm(np.nan_to_num(gap_best), strengths[j_best])
     known = np.isfinite(lo) & np.isfinite(hi) & np.isfinite(gap_best)
