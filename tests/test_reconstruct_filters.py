@@ -72,6 +72,23 @@ def test_debiased_mean_removes_gradient_and_curvature_bias():
     assert count.shape == m.shape
 
 
+def test_cubic_debiasing_is_exact_on_cubics_and_equal_to_quadratic_inside():
+    """Where the mask cuts the window the quadratic debias extrapolates a cubic; the cubic one does not."""
+    m = _mask()
+    uu, vv = _grid(m.shape)
+    f = 2.0 + 0.1 * uu + 0.004 * uu * uu * vv - 0.0003 * vv**3 + 0.002 * uu**3 / 10
+    quad, _ = debiased_box_mean(f, m, 9)
+    cubic, _ = debiased_box_mean(f, m, 9, degree=3)
+    np.testing.assert_allclose(cubic[m], f[m], atol=1e-7)
+    # A cut window (beside the hole, on the frame's edge) leaves a cubic remainder in the quadratic debias.
+    assert abs(quad[17, 28] - f[17, 28]) > 1e-3 and abs(quad[10, 3] - f[10, 3]) > 1e-3
+    # Whole, symmetric windows (the mean's and the wide fit's): the cubic monomials' means vanish, the two agree.
+    full = np.ones((60, 60), bool)
+    uu, vv = _grid(full.shape)
+    g = 0.004 * uu * uu * vv - 0.0003 * vv**3
+    assert debiased_box_mean(g, full, 9)[0][30, 30] == pytest.approx(g[30, 30], abs=1e-9)
+
+
 def test_debiased_mean_effective_count_matches_its_variance():
     yy, xx = np.mgrid[0:60, 0:60]
     m = (yy - 30) ** 2 + (xx - 30) ** 2 < 26**2
@@ -118,4 +135,4 @@ def test_filters_reject_bad_window_sizes():
     with pytest.raises(GlassgaugeError, match="window size"):
         local_polynomial_fit(np.zeros((8, 8)), m, 4)
     with pytest.raises(GlassgaugeError, match="degree"):
-        local_polynomial_fit(np.zeros((8, 8)), m, 3, degree=3)
+        local_polynomial_fit(np.zeros((8, 8)), m, 3, degree=4)

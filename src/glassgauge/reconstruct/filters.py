@@ -244,7 +244,7 @@ def local_polynomial_fit(
     size : int
         Odd window width, pixels.
     degree : int
-        Polynomial degree, 1 (plane) or 2 (quadric).
+        Polynomial degree, 1 (plane), 2 (quadric) or 3 (cubic).
     labels : array_like of int, shape (H, W), optional
         Region labels; windows do not mix regions.
     with_rss : bool
@@ -267,8 +267,8 @@ def local_polynomial_fit(
     """
     if isinstance(size, bool) or not isinstance(size, int) or size < 1 or size % 2 == 0:
         raise GlassgaugeError(f"window size: expected an odd positive integer, got {size!r}")
-    if degree not in (1, 2):
-        raise GlassgaugeError(f"degree: expected 1 or 2, got {degree!r}")
+    if degree not in (1, 2, 3):
+        raise GlassgaugeError(f"degree: expected 1, 2 or 3, got {degree!r}")
     x = np.asarray(values, dtype=np.float64)
     x3 = x[..., None] if x.ndim == 2 else x
     if x3.shape[:2] != np.shape(mask):
@@ -341,6 +341,7 @@ def debiased_box_mean(
     *,
     labels: ArrayLike | None = None,
     wide: int | None = None,
+    degree: int = 2,
 ) -> tuple[F64, F64]:
     """Window mean with its bias from the local shape of the data removed.
 
@@ -359,7 +360,8 @@ def debiased_box_mean(
 
         f_hat_i = mean_W(f)_i - sum_(k >= 1) beta_k,i mu_k,i
 
-    Exact for data that are quadratic over the wide window. The estimate is
+    Exact for data that are quadratic over the wide window (``degree`` 3: cubic,
+    the same with the third-order monomials as well). The estimate is
     linear in the data, ``f_hat_i = sum_j w_ij f_j``; for independent pixels
     of equal variance ``var`` its variance is ``var sum_j w_ij^2`` with::
 
@@ -379,6 +381,8 @@ def debiased_box_mean(
         Region labels; neither window mixes regions.
     wide : int, optional
         Odd window width of the quadratic fit (default ``3 size``).
+    degree : int
+        Degree of the wide fit, 2 or 3.
 
     Returns
     -------
@@ -394,7 +398,7 @@ def debiased_box_mean(
     wide = 3 * size if wide is None else int(wide)
     m = np.asarray(mask, dtype=bool) & np.isfinite(x.reshape((*x.shape[:2], -1))).all(axis=-1)
     coef, inv, _, mons = local_polynomial_fit(
-        x, m, wide, degree=2, labels=labels, with_rss=False, full_inverse=True
+        x, m, wide, degree=degree, labels=labels, with_rss=False, full_inverse=True
     )
     lab = np.zeros(m.shape, np.int64) if labels is None else np.asarray(labels, dtype=np.int64)
     bias = np.zeros(coef.shape[:3])

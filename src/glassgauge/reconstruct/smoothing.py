@@ -23,7 +23,7 @@ from glassgauge.reconstruct.masking import clean_mask, clip_excess, region_margi
 from glassgauge.reconstruct.paths import LightPaths
 from glassgauge.reconstruct.result import ExitName, SolverParams
 
-__all__ = ["SmoothedData", "choose_exit_model", "smooth_data"]
+__all__ = ["SmoothedData", "choose_exit_model", "debiased_data", "smooth_data"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -144,11 +144,22 @@ def choose_exit_model(data: SmoothedData, lp: LightPaths, params: SolverParams) 
         return "measured", data
     # The measured model needs D, B1 and V2 consistent with the pixel's ray:
     # remove the window mean's bias from the data's gradient and curvature.
+    return "measured", debiased_data(data, lp, params)
+
+
+def debiased_data(data: SmoothedData, lp: LightPaths, params: SolverParams, degree: int = 2) -> SmoothedData:
+    """The measured model's window means of ``o``, ``E``, ``p``, ``V2 - V1``, debiased to ``degree``.
+
+    :func:`~glassgauge.reconstruct.filters.debiased_box_mean` over ``data``'s
+    mask and regions; ``degree`` 2 is the solver's data, 3 the same with the
+    cubic part of the wide fit removed as well (what a cut window's mean
+    extrapolates wrongly on a strongly curved lens).
+    """
     v1, b1 = lp.rays, lp.board1_mm
     p = dot(b1, v1)
     stack = np.concatenate([b1 - p[..., None] * v1, (lp.path_mm - p)[..., None], p[..., None], lp.exit_dir - v1], -1)
-    sm, count = debiased_box_mean(stack, data.mask, params.window, labels=data.labels)
-    return "measured", _replace_smoothed(data, sm, count, params)
+    sm, count = debiased_box_mean(stack, data.mask, params.window, labels=data.labels, degree=degree)
+    return _replace_smoothed(data, sm, count, params)
 
 
 def _replace_smoothed(data: SmoothedData, sm: F64, count: F64, params: SolverParams) -> SmoothedData:

@@ -49,7 +49,7 @@ from glassgauge.reconstruct.front_parts import coarse_to_fine, solve_parts, stri
 from glassgauge.reconstruct.masking import clean_mask
 from glassgauge.reconstruct.paths import LightPaths, solve_exit_distance
 from glassgauge.reconstruct.result import ExitName, Reconstruction, SolverParams
-from glassgauge.reconstruct.smoothing import SmoothedData, choose_exit_model, smooth_data
+from glassgauge.reconstruct.smoothing import SmoothedData, choose_exit_model, debiased_data, smooth_data
 from glassgauge.reconstruct.surfaces import integrate_log_range, thickness_along_normal
 from glassgauge.reconstruct.uncertainty import closed_form_sigma, measured_sigma
 
@@ -426,7 +426,28 @@ def _data_sigma(
         var_b2_mm2=data.var_b2_mm2 / np.maximum(data.n_indep, 1.0), floor_mm=lp.sigma_board_floor_mm,
         refined=refined, window_mask=data.mask, labels=data.labels, window=params.window,
     )
+    sigma_m = np.hypot(sigma_m, _window_model_sigma(s, data, lp, n, n_group, params))
     return np.where(np.isfinite(sigma_m), sigma_m, sigma_cf)
+
+
+def _window_model_sigma(
+    s: F64, data: SmoothedData, lp: LightPaths, n: float, n_group: float, params: SolverParams
+) -> F64:
+    """What the debiased window means' quadratic model leaves in the thickness, ``|T_3 - T_2|`` at ``s``.
+
+    ``T_k`` is the pointwise measured-model thickness from the data debiased
+    to degree ``k`` (:func:`.smoothing.debiased_data`). Where the mean's
+    window and the wide fit's are whole the two agree (the cubic monomials'
+    means vanish); where the mask cuts them the quadratic fit extrapolates
+    the cubic part of a strongly curved lens into the mean (docs/solver.md,
+    "Uncertainty").
+    """
+    if not (params.debias_window and params.window > 1):
+        return np.zeros(s.shape)
+    cubic = debiased_data(data, lp, params, degree=3)
+    t_2 = _measured_thickness(s, data, data.mask, n, n_group)
+    t_3 = _measured_thickness(s, cubic, data.mask, n, n_group)
+    return np.nan_to_num(np.abs(t_3 - t_2), nan=0.0)
 
 
 def not_determined_reason(std_mm: float, moved_mm: float, solver_note: str = "") -> str:
