@@ -112,14 +112,14 @@ def test_wedge1_without_a_cue_is_covered_or_not_determined():
 @pytest.mark.xfail(
     strict=True,
     reason=(
-        "issue 12: lens150 without a cue, coverage 0.881 (target >= 0.90) on 109 pixels: thickness biased "
-        "-2.2 mm (RMSE 2.8 mm) against a median sigma of 2.1 mm (seed 3, s6-lens); at full resolution "
-        "(1.1 mm/px, 30 frames) the same scene covers 0.975"
+        "issue 12: lens150 without a cue, coverage 0.908 / 0.920 / 0.755 at seeds 3 / 4 / 5 (target >= 0.90; "
+        "s7-lens, was 0.890 / 0.851 / 0.717): every part beside the glare now ranges over its own position "
+        "interval, but a part's shape is off too (its true ranges over the solved ones vary by 2-4 %), which "
+        "the scaled fronts do not reach; at full resolution (1.1 mm/px, 30 frames) the same scene covers 0.976"
     ),
 )
 def test_strong_lens_without_a_cue_uncertainty_covers_its_error():
-    s = scored("lens150_nomount")
-    assert s.coverage >= 0.90
+    assert min(scored("lens150_nomount", seed).coverage for seed in (3, 4, 5)) >= 0.90
 
 
 @pytest.mark.xfail(

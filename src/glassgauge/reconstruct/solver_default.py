@@ -189,12 +189,19 @@ def feasible_range(geo: FrontGeometry, s: F64, n_group: float) -> tuple[float, f
     fraction; the whole camera-board interval when nothing is feasible.
     """
     m = geo.mask & np.isfinite(s)
-    mean0 = float(np.mean(s[m]))
-    p_med = float(np.median(dot(geo.board1, geo.rays)[m]))
+    return _feasible_means(s[m], geo.rays[m], geo.board1[m], geo.exit_dir[m], geo.path[m], n_group)
+
+
+def _feasible_means(
+    s: F64, rays: F64, board1_mm: F64, exit_dir: F64, path_mm: F64, n_group: float
+) -> tuple[float, float]:
+    """:func:`feasible_range` on the pixels given as flat arrays (``s`` shape (N,), the others (N, 3) or (N,))."""
+    mean0 = float(np.mean(s))
+    p_med = float(np.median(dot(board1_mm, rays)))
     grid = np.linspace(0.02, 0.999, 120) * p_med
     # All the targets at once: one (targets, pixels) evaluation instead of a loop of small ones.
-    sv = s[m][None, :] * (grid / mean0)[:, None]
-    t, feas = solve_exit_distance(sv, geo.rays[m], geo.board1[m], geo.exit_dir[m], geo.path[m], n_group)
+    sv = s[None, :] * (grid / mean0)[:, None]
+    t, feas = solve_exit_distance(sv, rays, board1_mm, exit_dir, path_mm, n_group)
     fr = np.mean(feas & (t > 0) & (sv > 0), axis=1)
     if fr.max() <= 0:
         return float(grid[0]), float(grid[-1])
@@ -374,11 +381,15 @@ def position_thickness_sigma(
     thickness reported; default the measured model's at ``s``). A part that
     only the joint start places (``part_offset_mm``, :func:`.front_parts.solve_parts`)
     moves by ``sqrt(std_mm^2 + offset^2)`` instead: its offset from the cue
-    is the start's extrapolation, not a measurement.
+    is the start's extrapolation, not a measurement. Bounded only, every part
+    that no neighbour pair links has a position mode of its own, each
+    anywhere in ``ends_mm`` (:func:`_bounded_part_spread`).
     """
     sel = mask & np.isfinite(s)
     if not sel.any():
         return np.full(s.shape, np.nan)
+    if bounded and ends_mm is not None:
+        return _bounded_part_spread(s, data, sel, n, n_group, ends_mm, reference_mm)
     mean = float(np.mean(s[sel]))
     if ends_mm is None:
         if not np.isfinite(std_mm) or std_mm <= 0:
@@ -391,6 +402,36 @@ def position_thickness_sigma(
     t_hi = _measured_thickness(s * hi, data, mask, n, n_group)
     t_0 = _measured_thickness(s, data, mask, n, n_group) if reference_mm is None else reference_mm
     return _spread(t_lo, t_0, t_hi, bounded)
+
+
+def _bounded_part_spread(
+    s: F64, data: SmoothedData, mask: Mask, n: float, n_group: float, ends_mm: tuple[float, float],
+    reference_mm: F64 | None, steps: int = 9,
+) -> F64:
+    """Bounded position, per part: ``max_m |T(s m / mean_p(s)) - T_0| / 1.96`` over ``steps`` means in ``ends_mm``.
+
+    The pair energy links 4-neighbours only, so without a cue each connected
+    part of the mask (``mean_p`` its mean range) settles on its own position:
+    on the tests' small lens the parts beside a glare came out at 610 and
+    692 mm around a true 655 mm. ``T`` is the pointwise measured thickness;
+    the grid holds a ``T(m)`` that is not monotonic; each part's means run
+    over its own physically possible interval (:func:`feasible_range` on its
+    pixels) joined to ``ends_mm``; NaN where no position of the grid gives a
+    physical path.
+    """
+    labels, n_parts = ndimage.label(mask)
+    t_0 = _measured_thickness(s, data, mask, n, n_group) if reference_mm is None else reference_mm
+    dev = np.full(s.shape, np.nan)
+    b1, v2, path = data.board1_mm, data.exit_dir, data.path_mm
+    for part in range(1, n_parts + 1):
+        sel = labels == part
+        # The part's own physically possible interval, joined to the whole front's.
+        lo, hi = _feasible_means(s[sel], data.rays[sel], b1[sel], v2[sel], path[sel], n_group)
+        mean = float(np.mean(s[sel]))
+        for m in np.linspace(min(lo, ends_mm[0]), max(hi, ends_mm[1]), steps):
+            t_m = _measured_thickness(s * (m / mean), data, sel, n, n_group)
+            dev = np.where(sel, np.fmax(dev, np.abs(t_m - t_0)), dev)
+    return dev / 1.96
 
 
 def _surfaces(
