@@ -410,14 +410,11 @@ def _bounded_part_spread(
 ) -> F64:
     """Bounded position, per part: ``max_m |T(s m / mean_p(s)) - T_0| / 1.96`` over ``steps`` means in ``ends_mm``.
 
-    The pair energy links 4-neighbours only, so without a cue each connected
-    part of the mask (``mean_p`` its mean range) settles on its own position:
-    on the tests' small lens the parts beside a glare came out at 610 and
-    692 mm around a true 655 mm. ``T`` is the pointwise measured thickness;
-    the grid holds a ``T(m)`` that is not monotonic; each part's means run
-    over its own physically possible interval (:func:`feasible_range` on its
-    pixels) joined to ``ends_mm``; NaN where no position of the grid gives a
-    physical path.
+    The pair energy links 4-neighbours only: without a cue each connected part
+    (``mean_p`` its mean range) settles on its own position (docs/solver.md).
+    ``T`` is pointwise; the grid holds a ``T(m)`` that is not monotonic and runs
+    over the part's own feasible interval (:func:`feasible_range`) joined to
+    ``ends_mm``; NaN where no position of the grid gives a physical path.
     """
     labels, n_parts = ndimage.label(mask)
     t_0 = _measured_thickness(s, data, mask, n, n_group) if reference_mm is None else reference_mm
@@ -477,11 +474,9 @@ def _window_model_sigma(
     """What the debiased window means' quadratic model leaves in the thickness, ``|T_3 - T_2|`` at ``s``.
 
     ``T_k`` is the pointwise measured-model thickness from the data debiased
-    to degree ``k`` (:func:`.smoothing.debiased_data`). Where the mean's
-    window and the wide fit's are whole the two agree (the cubic monomials'
-    means vanish); where the mask cuts them the quadratic fit extrapolates
-    the cubic part of a strongly curved lens into the mean (docs/solver.md,
-    "Uncertainty").
+    to degree ``k`` (:func:`.smoothing.debiased_data`). Where both windows are
+    whole the two agree (the cubic means vanish); where the mask cuts them the
+    quadratic fit extrapolates a strongly curved lens's cubic part into the mean.
     """
     if not (params.debias_window and params.window > 1):
         return np.zeros(s.shape)
