@@ -19,6 +19,7 @@ from scipy import ndimage
 
 from glassgauge.camera import Intrinsics
 from glassgauge.capture import CaptureSet
+from glassgauge.errors import GlassgaugeError
 from glassgauge.measurement import Measurement
 from glassgauge.patterns import decode_board
 from glassgauge.patterns.spec import BoardPatternSpec
@@ -220,3 +221,10 @@ def test_part_targets_keep_the_cues_mean_and_the_starts_placement():
     sizes = np.array([12.0, 4.0])
     assert float(np.dot(sizes, targets) / sizes.sum()) == pytest.approx(650.0)
     assert targets[1] / targets[0] == pytest.approx(630.0 / 600.0)
+
+
+def test_a_lens_the_margins_leave_no_pixel_of_is_refused_with_the_margins_named():
+    """When every pixel through the object is within the cleaning's margins, the error says so, not "no path"."""
+    capture = _capture("lens150_nomount", seed=3)
+    with pytest.raises(GlassgaugeError, match=r"the cleaning left none of the \d+ pixel\(s\).*hole_margin_px=12"):
+        measure(capture, MeasureParams(solver=SolverParams(hole_margin_px=12)))

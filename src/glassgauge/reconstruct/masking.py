@@ -15,7 +15,7 @@ from glassgauge.geometry import F64, Mask
 from glassgauge.reconstruct.filters import local_plane_fit
 from glassgauge.reconstruct.result import SolverParams
 
-__all__ = ["clean_mask", "clip_excess", "region_margin"]
+__all__ = ["clean_mask", "clip_excess", "empty_mask_reason", "region_margin"]
 
 
 def _outliers(thickness_mm: F64, mask: Mask, k: float, size: int = 5) -> Mask:
@@ -138,3 +138,18 @@ def region_margin(labels: NDArray[np.int64], margin: int) -> Mask:
         return edge
     return np.asarray(ndimage.binary_dilation(edge, structure=np.ones((3, 3), bool), iterations=margin))
 
+
+
+def empty_mask_reason(n_seen: int, cleaned_any: bool, params: SolverParams) -> str:
+    """Why no pixel is left to reconstruct: the cleaning's margins took them all, or no pixel has a path."""
+    if n_seen > 0 and not cleaned_any:
+        return (
+            f"reconstruction: the cleaning left none of the {n_seen} pixel(s) seen through the object: each lies "
+            f"within hole_margin_px={params.hole_margin_px} of a depth hole (glare) or "
+            f"edge_margin_px={params.edge_margin_px} of another surface, or fails the outlier tests (an object "
+            "only a few pixels across at this resolution: image it larger, or from closer)"
+        )
+    return (
+        "reconstruction: no pixel has a physical light path (excess path too small for the lateral offset); "
+        "check n, n_group and the board calibration"
+    )

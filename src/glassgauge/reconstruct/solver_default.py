@@ -46,7 +46,7 @@ from glassgauge.reconstruct.front import (
     upsample,
 )
 from glassgauge.reconstruct.front_parts import coarse_to_fine, solve_parts, strides_for
-from glassgauge.reconstruct.masking import clean_mask
+from glassgauge.reconstruct.masking import clean_mask, empty_mask_reason
 from glassgauge.reconstruct.paths import LightPaths, solve_exit_distance
 from glassgauge.reconstruct.result import ExitName, Reconstruction, SolverParams
 from glassgauge.reconstruct.smoothing import SmoothedData, choose_exit_model, debiased_data, smooth_data
@@ -551,10 +551,7 @@ def solve_default(
     cf, sigma_cf = _plate_start(data, lp, n, n_group)
     mask = data.mask & cf.feasible if exit_name == "parallel" else data.mask.copy()
     if not mask.any():
-        raise GlassgaugeError(
-            "reconstruction: no pixel has a physical light path (excess path too small for the "
-            "lateral offset); check n, n_group and the board calibration"
-        )
+        raise GlassgaugeError(empty_mask_reason(int(lp.valid.sum()), bool(data.mask.any()), params))
     timings = {"smooth_s": time.perf_counter() - t_start}
     cue = choose_cue(lp, mask, params)
     geo = FrontGeometry(data.rays, data.board1_mm, data.exit_dir, data.path_mm, cf, mask)
