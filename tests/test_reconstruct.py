@@ -640,3 +640,35 @@ def test_refined_measured_sigma_matches_the_spread_of_the_refined_thickness():
     ok = refined & (emp > 0)
     assert 1.04 < np.median(pointwise[ok] / emp[ok]) < 1.15
     assert 0.96 < np.median(refined_sigma[ok] / emp[ok]) < 1.04
+
+
+def test_per_pixel_mode_targets_hold_each_part_at_its_own():
+    """Markers beside a glare: each part of the mask is held at the mean of its own markers' targets.
+
+    One mean over the rings of several parts fixes only their weighted sum
+    (full-resolution lens150_markers: RMSE 1.09 mm at coverage 0.63; held per
+    part 0.13 mm at 0.94).
+    """
+    from glassgauge.reconstruct.closed_form import plate_closed_form
+    from glassgauge.reconstruct.front import FrontConstraints, FrontGeometry
+    from glassgauge.reconstruct.front_parts import solve_parts
+
+    scene = wedge_scene()
+    lp, _ = light_paths(scene, rng=np.random.default_rng(2), sigma_d=0.3, sigma_b=0.3)
+    true_s = np.linalg.norm(scene[0].hit(np.zeros(3), lp.rays), axis=-1)
+    cols = np.arange(lp.shape[1])[None, :] * np.ones(lp.shape)
+    used = np.flatnonzero(lp.valid.any(axis=0))
+    mid = (used[0] + used[-1]) // 2
+    mask = lp.valid & (np.abs(cols - mid) > 2)  # two parts that no neighbour pair links
+    ring = mask & (cols % 9 == 0)
+    cf = plate_closed_form(lp.rays, lp.board1_mm, lp.path_mm, N_PHASE, N_GROUP)
+    geo = FrontGeometry(lp.rays, lp.board1_mm, lp.exit_dir, lp.path_mm, cf, mask)
+    start = true_s * np.where(cols < mid, 1.03, 0.97)  # the parts placed 3 % off, opposite ways
+    cons = FrontConstraints(
+        mode_mask=ring, mode_target_mm=float(np.mean(true_s[ring])), mode_std_mm=1e-3,
+        mode_target_map_mm=np.where(ring, true_s, np.nan),
+    )
+    s, *_ = solve_parts(geo, start, 1, N_PHASE, N_GROUP, SolverParams(), cons, [1])
+    # Measured: within 1e-5 mm; one mean over both parts' rings left the first 57 mm off.
+    for part in (mask & (cols < mid), mask & (cols > mid)):
+        assert abs(float(np.mean(s[part & ring])) - float(np.mean(true_s[part & ring]))) < 0.1

@@ -210,13 +210,15 @@ class MarkerCue(PositionCue):
             if not sel.any():
                 return FrontConstraints()
             lookup = np.asarray((np.nan, *self.range_mm), dtype=np.float64)
-            return FrontConstraints(
-                mode_mask=sel, mode_target_mm=float(np.mean(lookup[self.ring_id[sel]])), mode_std_mm=1e-3
-            )
-        sel, target = self._targets(s, mask)
+            target = np.where(sel, lookup[self.ring_id], np.nan)
+        else:
+            sel, target = self._targets(s, mask)
         if not sel.any():
             return FrontConstraints()
-        return FrontConstraints(mode_mask=sel, mode_target_mm=float(np.mean(target[sel])), mode_std_mm=1e-3)
+        # Per-pixel targets: each part beside a glare is held at its own markers (front_parts.solve_parts).
+        return FrontConstraints(
+            mode_mask=sel, mode_target_mm=float(np.mean(target[sel])), mode_std_mm=1e-3, mode_target_map_mm=target
+        )
 
     @property
     def touch_pass(self) -> bool:

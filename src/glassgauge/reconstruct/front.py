@@ -191,6 +191,10 @@ class FrontConstraints:
         Target of the mean front range over ``mode_mask``, mm.
     mode_std_mm : float
         Its standard uncertainty, mm (floored at 1e-3 mm).
+    mode_target_map_mm : ndarray, shape (H, W), optional
+        Per-pixel targets on ``mode_mask`` (``mode_target_mm`` is their mean):
+        :func:`.front_parts.solve_parts` holds each part of the mask at the
+        mean of its own pixels' targets (markers).
     """
 
     pin_mask: Mask | None = None
@@ -199,6 +203,7 @@ class FrontConstraints:
     mode_mask: Mask | None = None
     mode_target_mm: float = float("nan")
     mode_std_mm: float = 0.0
+    mode_target_map_mm: F64 | None = None
 
     def stride(self, k: int) -> FrontConstraints:
         """The constraints on a ``k``-strided grid."""
@@ -210,7 +215,7 @@ class FrontConstraints:
 
         return FrontConstraints(
             sub(self.pin_mask), sub(self.pin_target_mm), self.pin_weight,
-            sub(self.mode_mask), self.mode_target_mm, self.mode_std_mm,
+            sub(self.mode_mask), self.mode_target_mm, self.mode_std_mm, sub(self.mode_target_map_mm),
         )
 
 

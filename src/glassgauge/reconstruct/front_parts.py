@@ -86,6 +86,8 @@ def solve_parts(
         (or a cue that is not on the whole mask's mean).
     """
     labels, n_parts = ndimage.label(geo.mask)
+    if n_parts > 1 and _held_per_part(cons, geo.mask, labels, n_parts):
+        return _solve_held_parts(geo, s, s_stride, n, n_group, params, cons, strides, labels, n_parts)
     if n_parts <= 1 or cons.mode_mask is None or not np.array_equal(cons.mode_mask & geo.mask, geo.mask):
         s_out, it, fit = coarse_to_fine(geo, s, s_stride, n, n_group, params, cons, strides)
         return s_out, it, fit, fit is not None and fit.converged, None
@@ -106,3 +108,34 @@ def solve_parts(
         settled = settled and fit_k is not None and fit_k.converged
         fit = fit_k if k == largest or fit is None else fit
     return out, iterations, fit, settled, offset
+
+
+def _held_per_part(cons: FrontConstraints, mask: Mask, labels: NDArray[np.int64], n_parts: int) -> bool:
+    """Whether the cue gives per-pixel mode targets (markers) and every part has some of them."""
+    if cons.mode_target_map_mm is None or cons.mode_mask is None:
+        return False
+    held = cons.mode_mask & mask & np.isfinite(cons.mode_target_map_mm)
+    return bool(np.all(np.bincount(labels[held], minlength=n_parts + 1)[1:] > 0))
+
+
+def _solve_held_parts(
+    geo: FrontGeometry, s: F64, s_stride: int, n: float, n_group: float, params: SolverParams,
+    cons: FrontConstraints, strides: list[int], labels: NDArray[np.int64], n_parts: int,
+) -> tuple[F64, int, FrontFit | None, bool, F64 | None]:
+    """One solve per part, its mode held at the mean of its own targets (markers: each part at its own)."""
+    assert cons.mode_mask is not None and cons.mode_target_map_mm is not None
+    out = np.full(geo.mask.shape, np.nan)
+    iterations, fit, settled = 0, None, True
+    largest = int(np.argmax(np.bincount(labels[geo.mask])))
+    for k in range(1, n_parts + 1):
+        part = labels == k
+        held = cons.mode_mask & part & np.isfinite(cons.mode_target_map_mm)
+        g = FrontGeometry(geo.rays, geo.board1, geo.exit_dir, geo.path, geo.cf, part)
+        passes = [st for st in strides if st == 1 or int(part[::st, ::st].sum()) >= 16] or [1]
+        cons_k = replace(cons, mode_mask=held, mode_target_mm=float(np.mean(cons.mode_target_map_mm[held])))
+        s_k, it, fit_k = coarse_to_fine(g, s, s_stride, n, n_group, params, cons_k, passes)
+        out[part] = s_k[part]
+        iterations += it
+        settled = settled and fit_k is not None and fit_k.converged
+        fit = fit_k if k == largest or fit is None else fit
+    return out, iterations, fit, settled, None

@@ -155,8 +155,8 @@ def _measured_front(
     if not cue.external and bounded:
         s = _within(s, mask, ends, target_full)
     if cue.touch_pass:
-        s, it, fit = coarse_to_fine(geo, s, 1, n, n_group, params, cue.constraints(s, mask, params), [1])
-        iterations, settled = iterations + it, fit is not None and fit.converged
+        s, it, fit, settled, _ = solve_parts(geo, s, 1, n, n_group, params, cue.constraints(s, mask, params), [1])
+        iterations += it
     if fit is None:  # pragma: no cover - strides is never empty
         raise GlassgaugeError("reconstruction: no solver pass ran")
     return _Front(
