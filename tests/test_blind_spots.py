@@ -19,6 +19,7 @@ from scipy import ndimage
 
 from glassgauge.camera import Intrinsics
 from glassgauge.capture import CaptureSet
+from glassgauge.errors import GlassgaugeError
 from glassgauge.measurement import Measurement
 from glassgauge.patterns import decode_board
 from glassgauge.patterns.spec import BoardPatternSpec
@@ -112,14 +113,14 @@ def test_wedge1_without_a_cue_is_covered_or_not_determined():
 @pytest.mark.xfail(
     strict=True,
     reason=(
-        "issue 12: lens150 without a cue, coverage 0.881 (target >= 0.90) on 109 pixels: thickness biased "
-        "-2.2 mm (RMSE 2.8 mm) against a median sigma of 2.1 mm (seed 3, s6-lens); at full resolution "
-        "(1.1 mm/px, 30 frames) the same scene covers 0.975"
+        "issue 12: lens150 without a cue, coverage 0.908 / 0.920 / 0.755 at seeds 3 / 4 / 5 (target >= 0.90; "
+        "s7-lens, was 0.890 / 0.851 / 0.717): every part beside the glare now ranges over its own position "
+        "interval, but a part's shape is off too (its true ranges over the solved ones vary by 2-4 %), which "
+        "the scaled fronts do not reach; at full resolution (1.1 mm/px, 30 frames) the same scene covers 0.976"
     ),
 )
 def test_strong_lens_without_a_cue_uncertainty_covers_its_error():
-    s = scored("lens150_nomount")
-    assert s.coverage >= 0.90
+    assert min(scored("lens150_nomount", seed).coverage for seed in (3, 4, 5)) >= 0.90
 
 
 @pytest.mark.xfail(
@@ -220,3 +221,10 @@ def test_part_targets_keep_the_cues_mean_and_the_starts_placement():
     sizes = np.array([12.0, 4.0])
     assert float(np.dot(sizes, targets) / sizes.sum()) == pytest.approx(650.0)
     assert targets[1] / targets[0] == pytest.approx(630.0 / 600.0)
+
+
+def test_a_lens_the_margins_leave_no_pixel_of_is_refused_with_the_margins_named():
+    """When every pixel through the object is within the cleaning's margins, the error says so, not "no path"."""
+    capture = _capture("lens150_nomount", seed=3)
+    with pytest.raises(GlassgaugeError, match=r"the cleaning left none of the \d+ pixel\(s\).*hole_margin_px=12"):
+        measure(capture, MeasureParams(solver=SolverParams(hole_margin_px=12)))

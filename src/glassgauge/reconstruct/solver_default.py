@@ -46,10 +46,10 @@ from glassgauge.reconstruct.front import (
     upsample,
 )
 from glassgauge.reconstruct.front_parts import coarse_to_fine, solve_parts, strides_for
-from glassgauge.reconstruct.masking import clean_mask
+from glassgauge.reconstruct.masking import clean_mask, empty_mask_reason
 from glassgauge.reconstruct.paths import LightPaths, solve_exit_distance
 from glassgauge.reconstruct.result import ExitName, Reconstruction, SolverParams
-from glassgauge.reconstruct.smoothing import SmoothedData, choose_exit_model, smooth_data
+from glassgauge.reconstruct.smoothing import SmoothedData, choose_exit_model, debiased_data, smooth_data
 from glassgauge.reconstruct.surfaces import integrate_log_range, thickness_along_normal
 from glassgauge.reconstruct.uncertainty import closed_form_sigma, measured_sigma
 
@@ -155,8 +155,8 @@ def _measured_front(
     if not cue.external and bounded:
         s = _within(s, mask, ends, target_full)
     if cue.touch_pass:
-        s, it, fit = coarse_to_fine(geo, s, 1, n, n_group, params, cue.constraints(s, mask, params), [1])
-        iterations, settled = iterations + it, fit is not None and fit.converged
+        s, it, fit, settled, _ = solve_parts(geo, s, 1, n, n_group, params, cue.constraints(s, mask, params), [1])
+        iterations += it
     if fit is None:  # pragma: no cover - strides is never empty
         raise GlassgaugeError("reconstruction: no solver pass ran")
     return _Front(
@@ -189,12 +189,19 @@ def feasible_range(geo: FrontGeometry, s: F64, n_group: float) -> tuple[float, f
     fraction; the whole camera-board interval when nothing is feasible.
     """
     m = geo.mask & np.isfinite(s)
-    mean0 = float(np.mean(s[m]))
-    p_med = float(np.median(dot(geo.board1, geo.rays)[m]))
+    return _feasible_means(s[m], geo.rays[m], geo.board1[m], geo.exit_dir[m], geo.path[m], n_group)
+
+
+def _feasible_means(
+    s: F64, rays: F64, board1_mm: F64, exit_dir: F64, path_mm: F64, n_group: float
+) -> tuple[float, float]:
+    """:func:`feasible_range` on the pixels given as flat arrays (``s`` shape (N,), the others (N, 3) or (N,))."""
+    mean0 = float(np.mean(s))
+    p_med = float(np.median(dot(board1_mm, rays)))
     grid = np.linspace(0.02, 0.999, 120) * p_med
     # All the targets at once: one (targets, pixels) evaluation instead of a loop of small ones.
-    sv = s[m][None, :] * (grid / mean0)[:, None]
-    t, feas = solve_exit_distance(sv, geo.rays[m], geo.board1[m], geo.exit_dir[m], geo.path[m], n_group)
+    sv = s[None, :] * (grid / mean0)[:, None]
+    t, feas = solve_exit_distance(sv, rays, board1_mm, exit_dir, path_mm, n_group)
     fr = np.mean(feas & (t > 0) & (sv > 0), axis=1)
     if fr.max() <= 0:
         return float(grid[0]), float(grid[-1])
@@ -374,11 +381,15 @@ def position_thickness_sigma(
     thickness reported; default the measured model's at ``s``). A part that
     only the joint start places (``part_offset_mm``, :func:`.front_parts.solve_parts`)
     moves by ``sqrt(std_mm^2 + offset^2)`` instead: its offset from the cue
-    is the start's extrapolation, not a measurement.
+    is the start's extrapolation, not a measurement. Bounded only, every part
+    that no neighbour pair links has a position mode of its own, each
+    anywhere in ``ends_mm`` (:func:`_bounded_part_spread`).
     """
     sel = mask & np.isfinite(s)
     if not sel.any():
         return np.full(s.shape, np.nan)
+    if bounded and ends_mm is not None:
+        return _bounded_part_spread(s, data, sel, n, n_group, ends_mm, reference_mm)
     mean = float(np.mean(s[sel]))
     if ends_mm is None:
         if not np.isfinite(std_mm) or std_mm <= 0:
@@ -391,6 +402,33 @@ def position_thickness_sigma(
     t_hi = _measured_thickness(s * hi, data, mask, n, n_group)
     t_0 = _measured_thickness(s, data, mask, n, n_group) if reference_mm is None else reference_mm
     return _spread(t_lo, t_0, t_hi, bounded)
+
+
+def _bounded_part_spread(
+    s: F64, data: SmoothedData, mask: Mask, n: float, n_group: float, ends_mm: tuple[float, float],
+    reference_mm: F64 | None, steps: int = 9,
+) -> F64:
+    """Bounded position, per part: ``max_m |T(s m / mean_p(s)) - T_0| / 1.96`` over ``steps`` means in ``ends_mm``.
+
+    The pair energy links 4-neighbours only: without a cue each connected part
+    (``mean_p`` its mean range) settles on its own position (docs/solver.md).
+    ``T`` is pointwise; the grid holds a ``T(m)`` that is not monotonic and runs
+    over the part's own feasible interval (:func:`feasible_range`) joined to
+    ``ends_mm``; NaN where no position of the grid gives a physical path.
+    """
+    labels, n_parts = ndimage.label(mask)
+    t_0 = _measured_thickness(s, data, mask, n, n_group) if reference_mm is None else reference_mm
+    dev = np.full(s.shape, np.nan)
+    b1, v2, path = data.board1_mm, data.exit_dir, data.path_mm
+    for part in range(1, n_parts + 1):
+        sel = labels == part
+        # The part's own physically possible interval, joined to the whole front's.
+        lo, hi = _feasible_means(s[sel], data.rays[sel], b1[sel], v2[sel], path[sel], n_group)
+        mean = float(np.mean(s[sel]))
+        for m in np.linspace(min(lo, ends_mm[0]), max(hi, ends_mm[1]), steps):
+            t_m = _measured_thickness(s * (m / mean), data, sel, n, n_group)
+            dev = np.where(sel, np.fmax(dev, np.abs(t_m - t_0)), dev)
+    return dev / 1.96
 
 
 def _surfaces(
@@ -426,7 +464,26 @@ def _data_sigma(
         var_b2_mm2=data.var_b2_mm2 / np.maximum(data.n_indep, 1.0), floor_mm=lp.sigma_board_floor_mm,
         refined=refined, window_mask=data.mask, labels=data.labels, window=params.window,
     )
+    sigma_m = np.hypot(sigma_m, _window_model_sigma(s, data, lp, n, n_group, params))
     return np.where(np.isfinite(sigma_m), sigma_m, sigma_cf)
+
+
+def _window_model_sigma(
+    s: F64, data: SmoothedData, lp: LightPaths, n: float, n_group: float, params: SolverParams
+) -> F64:
+    """What the debiased window means' quadratic model leaves in the thickness, ``|T_3 - T_2|`` at ``s``.
+
+    ``T_k`` is the pointwise measured-model thickness from the data debiased
+    to degree ``k`` (:func:`.smoothing.debiased_data`). Where both windows are
+    whole the two agree (the cubic means vanish); where the mask cuts them the
+    quadratic fit extrapolates a strongly curved lens's cubic part into the mean.
+    """
+    if not (params.debias_window and params.window > 1):
+        return np.zeros(s.shape)
+    cubic = debiased_data(data, lp, params, degree=3)
+    t_2 = _measured_thickness(s, data, data.mask, n, n_group)
+    t_3 = _measured_thickness(s, cubic, data.mask, n, n_group)
+    return np.nan_to_num(np.abs(t_3 - t_2), nan=0.0)
 
 
 def not_determined_reason(std_mm: float, moved_mm: float, solver_note: str = "") -> str:
@@ -494,10 +551,7 @@ def solve_default(
     cf, sigma_cf = _plate_start(data, lp, n, n_group)
     mask = data.mask & cf.feasible if exit_name == "parallel" else data.mask.copy()
     if not mask.any():
-        raise GlassgaugeError(
-            "reconstruction: no pixel has a physical light path (excess path too small for the "
-            "lateral offset); check n, n_group and the board calibration"
-        )
+        raise GlassgaugeError(empty_mask_reason(int(lp.valid.sum()), bool(data.mask.any()), params))
     timings = {"smooth_s": time.perf_counter() - t_start}
     cue = choose_cue(lp, mask, params)
     geo = FrontGeometry(data.rays, data.board1_mm, data.exit_dir, data.path_mm, cf, mask)
