@@ -369,7 +369,8 @@ def _accepted_range(
     ends = [multipath_error_mm(np.nan_to_num(g_acc), r[:, None]) for r in (r_lo, r_hi)]
     lo = np.min(np.where(has, np.fmin(*ends), np.inf), axis=0)
     hi = np.max(np.where(has, np.fmax(*ends), -np.inf), axis=0)
-    k_best, j_best = np.unravel_index(int(np.argmin(chi2)), chi2.shape)
+    best = np.unravel_index(int(np.argmin(chi2)), chi2.shape)
+    k_best, j_best = int(best[0]), int(best[1])
     if float(np.min(delta[:, 0])) < _Q_SIGNIFICANT:
         # No return is seen (r = 0 fits at some position within 3 sigma): nothing is corrected, and the
         # range from 0 is the uncertainty (a best fit of the noise moved a tilted ideal plate by 0.33 mm).
