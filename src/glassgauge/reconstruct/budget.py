@@ -60,9 +60,16 @@ SYSTEMATIC_TERMS = ("drift", "stage", "amplitude", "depth_curve", "wiggle_uncali
 
 
 def sensitivities(
-    paths: LightPaths, valid: NDArray[np.bool_], n: float, n_group: float
+    paths: LightPaths, valid: NDArray[np.bool_], n: float, n_group: float, thickness_mm: F64 | None = None,
 ) -> tuple[float, float, float]:
     """Median ``|dT/dE|``, ``|dT/d delta|`` and excess path ``E`` over ``valid`` (plate closed form).
+
+    Where the plate closed form has no root (a lens or wedge whose offset
+    and excess no plate explains) and ``thickness_mm`` is given, the
+    fixed-angle secants ``T / E`` and ``T / |delta|`` stand in: at fixed
+    angles the path through the glass and the ray's offset are both linear
+    in the thickness, so these are the sensitivities of a model whose angles
+    come from measured directions (a term is never dropped as NaN).
 
     Parameters
     ----------
@@ -70,6 +77,8 @@ def sensitivities(
     valid : ndarray of bool, shape (H, W)
     n, n_group : float
         Phase and group index.
+    thickness_mm : ndarray, shape (H, W), optional
+        The reconstruction's thickness, for the secants.
     """
     v1 = np.asarray(paths.rays)[valid]
     b1 = np.asarray(paths.board1_mm)[valid]
@@ -90,6 +99,14 @@ def sensitivities(
     norm = np.linalg.norm(o, axis=-1, keepdims=True)
     unit = np.where(norm > 1e-9, o / np.maximum(norm, 1e-9), 0.0)
     c_d = (t_of(o + h * unit, e_mm) - t_of(o - h * unit, e_mm)) / (2 * h)
+    if thickness_mm is not None:
+        t_rec = np.abs(np.asarray(thickness_mm, dtype=np.float64)[valid])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            # An offset below 0.5 mm has no secant worth the name (normal incidence: no lateral sensitivity).
+            sec_e = np.where(e_mm > 0, t_rec / e_mm, np.nan)
+            sec_d = np.where(norm[:, 0] > 0.5, t_rec / norm[:, 0], 0.0)
+        no_root = ~(np.isfinite(c_e) & np.isfinite(c_d))
+        c_e, c_d = np.where(no_root, sec_e, c_e), np.where(no_root, sec_d, c_d)
     ok = np.isfinite(c_e) & np.isfinite(c_d)
     if not ok.any():
         return math.nan, math.nan, float(np.nanmedian(e_mm))
@@ -129,7 +146,7 @@ def uncertainty_budget(
     names = ("depth_noise", "decoding", "position", *SYSTEMATIC_TERMS, "combined")
     if not valid.any():
         return dict.fromkeys(names, math.nan)
-    c_e, c_d, excess = sensitivities(paths, valid, float(rec.n), float(rec.n_group))
+    c_e, c_d, excess = sensitivities(paths, valid, float(rec.n), float(rec.n_group), np.asarray(rec.thickness_mm))
     u_solver = float(np.median(np.asarray(rec.uncertainty_mm)[valid]))
     sd = np.asarray(paths.sigma_path_mm)[valid]
     sb = np.asarray(paths.sigma_board_mm)[0][valid]

@@ -240,6 +240,9 @@ class FrontFit:
         The cue rows' ``|J_cue d|^2``.
     energy_mm2 : float
         Sum of the squared pair residuals (the cue's rows left out).
+    last_step_mm : float
+        Largest change of a range in the last accepted step, mm (0 where no
+        step lowered the cost any more: a minimum to the damping's precision).
     """
 
     s: F64
@@ -250,6 +253,11 @@ class FrontFit:
     mode_information: float
     cue_information: float
     energy_mm2: float = float("nan")
+    last_step_mm: float = float("nan")
+
+    def settled(self, tol_mm: float) -> bool:
+        """Converged, or its last step moved no range by more than ``tol_mm``."""
+        return bool(self.converged or self.last_step_mm <= tol_mm)
 
     @property
     def data_std_mm(self) -> float:
@@ -437,7 +445,7 @@ def gauss_newton(
         # Pixels that lost their physical path count as a large residual.
         return float(r @ r) + 1e6 * float((~feasible).sum())
 
-    c_now, mu, converged, it = cost(r_all, ok), 1e-4, False, 0
+    c_now, mu, converged, it, last = cost(r_all, ok), 1e-4, False, 0, float("nan")
     while it < iterations and derivs is not None:
         it += 1
         diag, off, grad = system.normal_equations(r_all, derivs)
@@ -451,10 +459,11 @@ def gauss_newton(
                 break
             mu *= 5.0
         if not accepted:
-            converged = c_now <= 1e-20 * max(system.n_unknown, 1)
+            converged, last = c_now <= 1e-20 * max(system.n_unknown, 1), 0.0
             break
         s_vec = trial
-        small = float(np.max(np.abs(step))) < tol * float(np.median(s_vec))
+        last = float(np.max(np.abs(step)))
+        small = last < tol * float(np.median(s_vec))
         mu = max(mu / 5.0, 1e-10)
         r_all, ok, derivs = system.residuals(s_vec, True)
         c_now = cost(r_all, ok)
@@ -468,7 +477,7 @@ def gauss_newton(
     var_r, info_data, info_cue = system.mode_terms(s_vec, r_all, derivs)
     pair_r = r_all[: 2 * system.n_pairs]
     return FrontFit(
-        s, it, converged, var_r, info_data / system.n_unknown, info_data, info_cue, float(pair_r @ pair_r)
+        s, it, converged, var_r, info_data / system.n_unknown, info_data, info_cue, float(pair_r @ pair_r), last
     )
 
 def upsample(s: F64, factor: float, shape: tuple[int, int]) -> F64:

@@ -23,7 +23,17 @@ from glassgauge.geometry import F64, Mask
 from glassgauge.reconstruct.front import FrontConstraints, FrontFit, FrontGeometry, gauss_newton, upsample
 from glassgauge.reconstruct.result import SolverParams
 
-__all__ = ["coarse_to_fine", "part_targets", "solve_parts", "strides_for"]
+__all__ = ["coarse_to_fine", "part_targets", "settle_tol_mm", "solve_parts", "strides_for"]
+
+
+def settle_tol_mm(params: SolverParams) -> float:
+    """Largest last step (mm) of a front that counts as settled: a hundredth of the position tolerance.
+
+    The LM's own ``tol`` (relative, 1e-10) is a numerical stop; a step a
+    hundred times below what the position is wanted to moves no thickness
+    that matters, so such a front has settled for the cues that need it.
+    """
+    return 0.01 * float(params.position_tol_mm)
 
 
 def strides_for(shape: tuple[int, int], levels: int) -> tuple[int, list[int]]:
@@ -90,7 +100,7 @@ def solve_parts(
         return _solve_held_parts(geo, s, s_stride, n, n_group, params, cons, strides, labels, n_parts)
     if n_parts <= 1 or cons.mode_mask is None or not np.array_equal(cons.mode_mask & geo.mask, geo.mask):
         s_out, it, fit = coarse_to_fine(geo, s, s_stride, n, n_group, params, cons, strides)
-        return s_out, it, fit, fit is not None and fit.converged, None
+        return s_out, it, fit, fit is not None and fit.settled(settle_tol_mm(params)), None
     targets = part_targets(upsample(s, float(s_stride), geo.mask.shape), geo.mask, labels, cons.mode_target_mm)
     out, offset = np.full(geo.mask.shape, np.nan), np.full(geo.mask.shape, np.nan)
     iterations, fit, settled = 0, None, True
@@ -105,7 +115,7 @@ def solve_parts(
         )
         out[part], offset[part] = s_k[part], abs(target - cons.mode_target_mm)
         iterations += it
-        settled = settled and fit_k is not None and fit_k.converged
+        settled = settled and fit_k is not None and fit_k.settled(settle_tol_mm(params))
         fit = fit_k if k == largest or fit is None else fit
     return out, iterations, fit, settled, offset
 
@@ -136,6 +146,6 @@ def _solve_held_parts(
         s_k, it, fit_k = coarse_to_fine(g, s, s_stride, n, n_group, params, cons_k, passes)
         out[part] = s_k[part]
         iterations += it
-        settled = settled and fit_k is not None and fit_k.converged
+        settled = settled and fit_k is not None and fit_k.settled(settle_tol_mm(params))
         fit = fit_k if k == largest or fit is None else fit
     return out, iterations, fit, settled, None

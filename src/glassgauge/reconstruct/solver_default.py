@@ -45,7 +45,7 @@ from glassgauge.reconstruct.front import (
     initial_front,
     upsample,
 )
-from glassgauge.reconstruct.front_parts import coarse_to_fine, solve_parts, strides_for
+from glassgauge.reconstruct.front_parts import coarse_to_fine, settle_tol_mm, solve_parts, strides_for
 from glassgauge.reconstruct.masking import clean_mask, empty_mask_reason
 from glassgauge.reconstruct.paths import LightPaths, solve_exit_distance
 from glassgauge.reconstruct.result import ExitName, Reconstruction, SolverParams
@@ -151,7 +151,7 @@ def _measured_front(
         s, iterations, fit, settled, offset = solve_parts(geo, s, coarse, n, n_group, params, cons, strides)
     else:
         s, iterations, fit = coarse_to_fine(geo, s, coarse, n, n_group, params, cons, strides)
-        settled = fit is not None and fit.converged
+        settled = fit is not None and fit.settled(settle_tol_mm(params))
     if not cue.external and bounded:
         s = _within(s, mask, ends, target_full)
     if cue.touch_pass:
@@ -575,7 +575,7 @@ def solve_default(
     source, determined, std, t_det, why = _determination(front, cue, exit_name, pos_sigma, valid, params)
     msg = [f"default solver: {exit_name} exit direction, {front.iterations} iteration(s), position {source}"]
     if not front.converged:
-        msg.append(f"front range did not settle to tol={params.tol:g} within {params.iterations} iterations")
+        msg.append(f"front did not settle (last step > {settle_tol_mm(params):g} mm) in {params.iterations} iterations")
     if not t_det:
         msg.append(f"thickness not determined: {why}")
     timings["total_s"] = time.perf_counter() - t_start
