@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextvars
 import os
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
@@ -25,11 +26,15 @@ def thread_map(fn: Callable[[T], R], items: Iterable[T], max_workers: int | None
     """``[fn(x) for x in items]``, run on up to ``max_workers`` threads (default: the available cores).
 
     Results keep the items' order; the first exception raised by ``fn`` is re-raised.
-    One worker (or one item) runs in the calling thread.
+    One worker (or one item) runs in the calling thread. Each item runs in a
+    copy of the caller's context (its context variables, e.g. the shared depth
+    averages of :func:`glassgauge.reconstruct.depth.shared_paths`).
     """
     work = list(items)
     workers = min(len(work), available_cores() if max_workers is None else max(1, int(max_workers)))
     if workers <= 1:
         return [fn(x) for x in work]
+    # One copy per item: a context cannot be entered by two threads at once.
+    contexts = [contextvars.copy_context() for _ in work]
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        return list(pool.map(fn, work))
+        return list(pool.map(lambda pair: pair[0].run(fn, pair[1]), zip(contexts, work, strict=True)))

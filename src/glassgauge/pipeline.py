@@ -58,6 +58,7 @@ from glassgauge.reconstruct import (
 )
 from glassgauge.reconstruct.budget import systematic_map, uncertainty_budget
 from glassgauge.reconstruct.corrections import CorrectionParams, CorrectionReport, correct_capture
+from glassgauge.reconstruct.depth import shared_paths
 from glassgauge.reconstruct.fill import UNTRUSTED_FILL_NOTE, FillDecision, choose_fill
 from glassgauge.reconstruct.holes import SPECULAR_DILATE_PX_AT_512, find_holes, glare_mask, white_ir
 from glassgauge.reconstruct.index import IndexChoice, choose_indices, index_term
@@ -231,6 +232,7 @@ class StageTimer:
             self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
 
 
+@shared_paths()
 def measure(
     capture: CaptureSet,
     params: MeasureParams | None = None,

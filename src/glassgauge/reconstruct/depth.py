@@ -4,9 +4,19 @@ A sensor writes 0 (or NaN, negative, infinite) for invalid depth. Averaging
 ``N`` frames per condition keeps, per pixel, the mean over the valid frames,
 their sample standard deviation and their count; the standard uncertainty of
 the mean is ``std / sqrt(count)``.
+
+Within :func:`shared_paths` (one measurement) the average of a stack object
+is computed once: the stages that read the same recording (board
+calibration, light paths, the multipath fit) share it. Stacks are never
+changed in place (corrections make new ones), so the stack's identity is its
+content for that long.
 """
 
 from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -16,9 +26,25 @@ from glassgauge.capture import SensorInfo, depth_to_path_mm
 from glassgauge.errors import GlassgaugeError
 from glassgauge.tof import axial_noise_mm
 
-__all__ = ["depth_stack_to_path", "prepare_depth"]
+__all__ = ["depth_stack_to_path", "prepare_depth", "shared_paths"]
 
 F64 = NDArray[np.float64]
+_Averaged = tuple[F64, F64, NDArray[np.int64]]
+
+#: (stack id, sensor id) -> (stack, sensor, result) while a :func:`shared_paths` block runs.
+_SHARED: ContextVar[dict[tuple[int, int], tuple[object, object, _Averaged]] | None] = ContextVar(
+    "shared_paths", default=None
+)
+
+
+@contextmanager
+def shared_paths() -> Iterator[None]:
+    """Within the block, :func:`depth_stack_to_path` averages each stack object once (module docstring)."""
+    token = _SHARED.set({})
+    try:
+        yield
+    finally:
+        _SHARED.reset(token)
 
 
 def prepare_depth(stack: ArrayLike, *, min_count: int = 1) -> tuple[F64, F64, NDArray[np.int64]]:
@@ -94,6 +120,22 @@ def depth_stack_to_path(stack: ArrayLike, sensor: SensorInfo) -> tuple[F64, F64,
     count : ndarray, shape (H, W)
         Valid frames per pixel.
     """
+    shared = _SHARED.get()
+    key = (id(stack), id(sensor))
+    hit = None if shared is None else shared.get(key)
+    if hit is not None and hit[0] is stack and hit[1] is sensor:
+        # Copies: a caller may change what it gets.
+        return hit[2][0].copy(), hit[2][1].copy(), hit[2][2].copy()
+    result = _average_path(stack, sensor)
+    if shared is not None:
+        # The stack is kept with its result, so that its id is not reused while the block runs.
+        shared[key] = (stack, sensor, result)
+        return result[0].copy(), result[1].copy(), result[2].copy()
+    return result
+
+
+def _average_path(stack: ArrayLike, sensor: SensorInfo) -> tuple[F64, F64, NDArray[np.int64]]:
+    """:func:`depth_stack_to_path` without the sharing."""
     norm = ray_norm_factor(sensor.intrinsics)
     if sensor.baseline_corrected or sensor.emitter_baseline_mm == 0.0:
         # The path is the depth times a per-pixel factor: average the frames as written, scale once.
