@@ -345,7 +345,8 @@ def test_position_difference_of_a_noise_free_wedge_is_zero():
 
 
 def test_profile_chi2_series_matches_the_exact_model_with_the_offset_marginalised():
-    from glassgauge.reconstruct.multipath_profile import _chi2, _moments, _series_order
+    from glassgauge.reconstruct.multipath_model import series_order
+    from glassgauge.reconstruct.multipath_profile import _chi2, _moments
 
     rng = np.random.default_rng(7)
     t1 = rng.uniform(150.0, 450.0, 400)
@@ -354,7 +355,7 @@ def test_profile_chi2_series_matches_the_exact_model_with_the_offset_marginalise
     w = rng.uniform(5.0, 30.0, 400)
     strengths = np.array([0.0, 0.005, 0.02, 0.05, 0.09])
     prior = 40.0
-    got = _chi2(_moments(t1, sep, m, w, _series_order(0.09)), strengths, prior)
+    got = _chi2(_moments(t1, sep, m, w, series_order(0.09)), strengths, prior)
     for r, chi2 in zip(strengths, got, strict=True):
         e = m - (multipath_error_mm(t1 + sep, r) - multipath_error_mm(t1, r))
         # min over c of sum w (e - c)^2 + prior c^2: c = sum w e / (sum w + prior); the series (1e-7 rad) leaves

@@ -25,8 +25,10 @@ __all__ = [
     "ReturnPair",
     "curve_wiggle_mm",
     "multipath_error_mm",
+    "multipath_harmonics_mm",
     "multipath_response_mm",
     "refitted_error_mm",
+    "series_order",
     "truncated_normal_moments",
     "wiggled_multipath_error_mm",
     "wiggled_multipath_response_mm",
@@ -34,29 +36,54 @@ __all__ = [
 
 F64 = NDArray[np.float64]
 
-_C_MM_PER_S = 299_792_458_000.0
+def _phase_scales(profile: tof.ToFProfile | None) -> list[tuple[float, float]]:
+    """``(w_f, s_f)`` per modulation frequency, ``s_f = c / 4 pi f`` (a path ``t`` has phase ``t / s_f``)."""
+    prof = tof.KINECT_V2_TOF if profile is None else profile
+    return [
+        (float(w), tof.SPEED_OF_LIGHT_MM_S / (4.0 * math.pi * f))
+        for f, w in zip(prof.freqs_hz, prof.weights, strict=True)
+    ]
 
 
 def multipath_response_mm(gap_mm: ArrayLike, profile: tof.ToFProfile | None = None) -> F64:
     """``G(t) = sum_f w_f s_f sin(t / s_f)``: fused distance error per unit strength, mm (first order)."""
-    prof = tof.KINECT_V2_TOF if profile is None else profile
     t = np.asarray(gap_mm, dtype=np.float64)
     out = np.zeros_like(t)
-    for f, w in zip(prof.freqs_hz, prof.weights, strict=True):
-        scale = _C_MM_PER_S / (4.0 * math.pi * f)
+    for w, scale in _phase_scales(profile):
         out += w * scale * np.sin(t / scale)
     return out
 
 
 def multipath_error_mm(gap_mm: ArrayLike, strength: ArrayLike, profile: tof.ToFProfile | None = None) -> F64:
     """Exact fused distance error ``eps(t; r)`` of a second return (module docstring), mm."""
-    prof = tof.KINECT_V2_TOF if profile is None else profile
     t = np.asarray(gap_mm, dtype=np.float64)
     r = np.asarray(strength, dtype=np.float64)
     out = np.zeros(np.broadcast_shapes(t.shape, r.shape))
-    for f, w in zip(prof.freqs_hz, prof.weights, strict=True):
-        scale = _C_MM_PER_S / (4.0 * math.pi * f)
+    for w, scale in _phase_scales(profile):
         out += w * scale * np.arctan2(r * np.sin(t / scale), 1.0 + r * np.cos(t / scale))
+    return out
+
+
+def series_order(r_max: float, tol: float = 1e-7) -> int:
+    """Terms of ``atan2(r sin p, 1 + r cos p) = sum_n (-1)^(n+1) r^n sin(n p) / n`` within ``tol`` rad for ``r_max``."""
+    return int(min(max(math.ceil(math.log(tol) / math.log(r_max)), 4), 64)) if 0 < r_max < 1 else 64
+
+
+def multipath_harmonics_mm(gap_mm: ArrayLike, order: int, profile: tof.ToFProfile | None = None) -> F64:
+    """``H_n(t) = (-1)^(n+1) / n sum_f w_f s_f sin(n t / s_f)``, n = 1..order, shape (order, ...), mm.
+
+    The power series of :func:`multipath_error_mm`: ``eps(t; r) = sum_n r^n H_n(t)``
+    for ``r < 1`` (:func:`series_order` terms for a tolerance); ``H_1 = G``.
+    """
+    t = np.asarray(gap_mm, dtype=np.float64)
+    out = np.zeros((order, *t.shape))
+    for w, scale in _phase_scales(profile):
+        phase = t / scale
+        # sin((n + 1) p) = 2 cos p sin(n p) - sin((n - 1) p): one sine and one cosine per frequency.
+        two_cos, prev, cur = 2.0 * np.cos(phase), np.zeros_like(phase), np.sin(phase)
+        for n in range(order):
+            out[n] += w * scale * (1.0 if n % 2 == 0 else -1.0) / (n + 1) * cur
+            prev, cur = cur, two_cos * cur - prev
     return out
 
 

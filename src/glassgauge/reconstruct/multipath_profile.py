@@ -59,11 +59,15 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from glassgauge import tof
 from glassgauge.capture import CaptureSet
 from glassgauge.reconstruct.corrections import CorrectionParams, CorrectionReport, drift_offset_sigma_mm
 from glassgauge.reconstruct.multipath_data import fit_pixels, reference_mean_sigma_mm
-from glassgauge.reconstruct.multipath_model import multipath_error_mm, multipath_response_mm
+from glassgauge.reconstruct.multipath_model import (
+    multipath_error_mm,
+    multipath_harmonics_mm,
+    multipath_response_mm,
+    series_order,
+)
 from glassgauge.reconstruct.paths import LightPaths
 from glassgauge.reconstruct.result import Reconstruction
 
@@ -79,8 +83,6 @@ _Q95 = 3.841
 
 #: chi^2 rise of no return (r = 0) over the best fit above which a return counts as seen (3 sigma, one parameter).
 _Q_SIGNIFICANT = 9.0
-
-_C_MM_PER_S = tof.SPEED_OF_LIGHT_MM_S
 
 #: A path correction below this (mm; a twentieth of the smallest depth-noise term) is not applied.
 _NEGLIGIBLE_PATH_MM = 0.002
@@ -194,29 +196,6 @@ def _gaps(geo: GapGeometry, scales: F64, where: Mask | None = None) -> tuple[F64
     return np.where(feas, t, np.nan), feas
 
 
-def _series_order(r_max: float, tol: float = 1e-7) -> int:
-    """Terms of ``atan2(r sin p, 1 + r cos p) = sum_n (-1)^(n+1) r^n sin(n p) / n`` within ``tol`` rad for ``r_max``."""
-    return int(min(max(math.ceil(math.log(tol) / math.log(r_max)), 4), 64)) if 0 < r_max < 1 else 64
-
-
-def _harmonics(gap_mm: F64, order: int) -> F64:
-    """``H_n(t) = (-1)^(n+1) / n sum_f w_f s_f sin(n t / s_f)``, n = 1..order, shape (order, ...).
-
-    The fused error of a second return is their power series, ``eps(t; r) = sum_n r^n H_n(t)``.
-    """
-    prof = tof.KINECT_V2_TOF
-    out = np.zeros((order, *np.shape(gap_mm)))
-    for f, w in zip(prof.freqs_hz, prof.weights, strict=True):
-        scale = _C_MM_PER_S / (4.0 * math.pi * f)
-        phase = np.asarray(gap_mm) / scale
-        # sin((n + 1) p) = 2 cos p sin(n p) - sin((n - 1) p): one sine and one cosine per frequency.
-        two_cos, prev, cur = 2.0 * np.cos(phase), np.zeros_like(phase), np.sin(phase)
-        for n in range(order):
-            out[n] += w * scale * (1.0 if n % 2 == 0 else -1.0) / (n + 1) * cur
-            prev, cur = cur, two_cos * cur - prev
-    return out
-
-
 @dataclass(frozen=True)
 class _Moments:
     """Weighted moments of ``m`` and the series terms ``D_n`` of one position (:func:`_chi2`)."""
@@ -232,10 +211,10 @@ class _Moments:
 def _moments(t1: F64, sep: F64, m: F64, w: F64, order: int) -> _Moments:
     """``sum w``, ``sum w m``, ``sum w m^2``, ``sum w D_n``, ``sum w m D_n``, ``sum w D_n D_n'``.
 
-    ``D_n = H_n(t_1 + sep) - H_n(t_1)`` (:func:`_harmonics`), so that the
+    ``D_n = H_n(t_1 + sep) - H_n(t_1)`` (:func:`.multipath_model.multipath_harmonics_mm`), so that the
     modelled difference is ``d(r) = eps(t_1 + sep; r) - eps(t_1; r) = sum_n r^n D_n``.
     """
-    d = _harmonics(t1 + sep, order) - _harmonics(t1, order)
+    d = multipath_harmonics_mm(t1 + sep, order) - multipath_harmonics_mm(t1, order)
     wd = d * w
     return _Moments(
         float(np.sum(w)), float(np.sum(w * m)), float(np.sum(w * m * m)), wd.sum(axis=1), wd @ m, wd @ d.T
@@ -333,7 +312,7 @@ def profile_gap(
     px = np.zeros_like(fit)
     px[where] = use
     w, mm, sp = 1.0 / var[px], m[px], sep[px]
-    order = _series_order(r_max)
+    order = series_order(r_max)
     moments = [_moments(g[use], sp, mm, w, order) for g in gaps]
     # Quadratic spacing: fine steps near r = 0, where an ideal capture's interval lies.
     strengths = r_max * np.linspace(0.0, 1.0, n_strengths) ** 2
