@@ -101,8 +101,8 @@ def calibrate_board_positions(
     sensor = capture.sensor
     rays = pixel_rays(sensor.intrinsics)
 
-    def one(k: int) -> tuple[BoardCalibration, F64, F64, F64]:
-        """Position ``k``'s calibration, object board points, their in-plane sigma and the reference path."""
+    def one(k: int) -> tuple[BoardCalibration, F64, F64, F64, F64]:
+        """Position ``k``'s calibration, object board points, their in-plane sigma, reference path and its sigma."""
         pos = positions[k]
         ref_path, ref_sigma, _ = depth_stack_to_path(pos.reference.depth_mm, sensor)
         calib = calibrate_board(ref_path, rays, decode_board(pos.reference.ir, capture.board))
@@ -111,16 +111,12 @@ def calibrate_board_positions(
         sx = np.asarray(obj_dec.sigma_x_mm, dtype=np.float64)
         sy = np.asarray(obj_dec.sigma_y_mm, dtype=np.float64)
         # Per-coordinate in-plane sigma, in camera mm (calibration scale).
-        return calib, pts, calib.scale * np.sqrt(0.5 * (sx * sx + sy * sy)), np.stack([ref_path, ref_sigma])
+        sigma = calib.scale * np.sqrt(0.5 * (sx * sx + sy * sy))
+        return calib, pts, sigma, np.asarray(ref_path, dtype=np.float64), np.asarray(ref_sigma, dtype=np.float64)
 
     # The positions are independent: one thread each, on the cores available.
-    done = thread_map(one, range(len(positions)))
-    calibs = [c for c, _, _, _ in done]
-    boards = [p for _, p, _, _ in done]
-    sigmas = [s for _, _, s, _ in done]
+    calibs, boards, sigmas, refs, ref_sigmas = zip(*thread_map(one, range(len(positions))), strict=True)
     decoded = [np.isfinite(p).all(axis=-1) for p in boards]
-    refs = [np.asarray(r[0], dtype=np.float64) for _, _, _, r in done]
-    ref_sigmas = [np.asarray(r[1], dtype=np.float64) for _, _, _, r in done]
     # The fitted in-plane map is common to all pixels: its error does not average down.
     floor2 = [
         float(c.map_rms_mm) ** 2 / (2.0 * c.n_points) for c in calibs if np.isfinite(c.map_rms_mm) and c.n_points > 0

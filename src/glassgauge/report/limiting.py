@@ -14,13 +14,12 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+from glassgauge.reconstruct.budget import SYSTEMATIC_TERMS
+
 __all__ = ["LimitingTerm", "limiting_term"]
 
 #: Terms of the budget that are standard uncertainties of the thickness (not the totals).
-_TERMS = (
-    "depth_noise", "decoding", "position", "drift", "stage", "amplitude", "depth_curve",
-    "wiggle_uncalibrated", "multipath", "index",
-)
+_TERMS = ("depth_noise", "decoding", "position", *SYSTEMATIC_TERMS, "index")
 
 _ADVICE = {
     "depth_noise": "more depth frames per condition, or a brighter board (less ambient light)",
