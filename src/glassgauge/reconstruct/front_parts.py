@@ -97,27 +97,45 @@ def solve_parts(
     """
     labels, n_parts = ndimage.label(geo.mask)
     if n_parts > 1 and _held_per_part(cons, geo.mask, labels, n_parts):
-        return _solve_held_parts(geo, s, s_stride, n, n_group, params, cons, strides, labels, n_parts)
+        # Markers: each part held at the mean of its own markers' targets.
+        target_map = np.asarray(cons.mode_target_map_mm)
+        held = [np.asarray(cons.mode_mask) & (labels == k) & np.isfinite(target_map) for k in range(1, n_parts + 1)]
+        per_part = [replace(cons, mode_mask=h, mode_target_mm=float(np.mean(target_map[h]))) for h in held]
+        return (*_solve_each_part(geo, s, s_stride, n, n_group, params, strides, labels, per_part), None)
     if n_parts <= 1 or cons.mode_mask is None or not np.array_equal(cons.mode_mask & geo.mask, geo.mask):
         s_out, it, fit = coarse_to_fine(geo, s, s_stride, n, n_group, params, cons, strides)
         return s_out, it, fit, fit is not None and fit.settled(settle_tol_mm(params)), None
     targets = part_targets(upsample(s, float(s_stride), geo.mask.shape), geo.mask, labels, cons.mode_target_mm)
-    out, offset = np.full(geo.mask.shape, np.nan), np.full(geo.mask.shape, np.nan)
+    per_part = [replace(cons, mode_mask=labels == k, mode_target_mm=t) for k, t in enumerate(targets, start=1)]
+    offset = np.full(geo.mask.shape, np.nan)
+    for k, target in enumerate(targets, start=1):
+        offset[labels == k] = abs(target - cons.mode_target_mm)
+    return (*_solve_each_part(geo, s, s_stride, n, n_group, params, strides, labels, per_part), offset)
+
+
+def _solve_each_part(
+    geo: FrontGeometry, s: F64, s_stride: int, n: float, n_group: float, params: SolverParams,
+    strides: list[int], labels: NDArray[np.int64], per_part: list[FrontConstraints],
+) -> tuple[F64, int, FrontFit | None, bool]:
+    """Coarse to fine on each labelled part (``k`` = 1, 2, ...) under its own constraints ``per_part[k - 1]``.
+
+    Returns the front on the full grid, the iterations, the largest part's
+    last fit and whether every part settled (:func:`settle_tol_mm`).
+    """
+    out = np.full(geo.mask.shape, np.nan)
     iterations, fit, settled = 0, None, True
     largest = int(np.argmax(np.bincount(labels[geo.mask])))
-    for k, target in enumerate(targets, start=1):
+    for k, cons_k in enumerate(per_part, start=1):
         part = labels == k
         g = FrontGeometry(geo.rays, geo.board1, geo.exit_dir, geo.path, geo.cf, part)
         # Strides at which the part still has pixels to fit; the full grid always.
         passes = [st for st in strides if st == 1 or int(part[::st, ::st].sum()) >= 16] or [1]
-        s_k, it, fit_k = coarse_to_fine(
-            g, s, s_stride, n, n_group, params, replace(cons, mode_mask=part, mode_target_mm=target), passes
-        )
-        out[part], offset[part] = s_k[part], abs(target - cons.mode_target_mm)
+        s_k, it, fit_k = coarse_to_fine(g, s, s_stride, n, n_group, params, cons_k, passes)
+        out[part] = s_k[part]
         iterations += it
         settled = settled and fit_k is not None and fit_k.settled(settle_tol_mm(params))
         fit = fit_k if k == largest or fit is None else fit
-    return out, iterations, fit, settled, offset
+    return out, iterations, fit, settled
 
 
 def _held_per_part(cons: FrontConstraints, mask: Mask, labels: NDArray[np.int64], n_parts: int) -> bool:
@@ -126,26 +144,3 @@ def _held_per_part(cons: FrontConstraints, mask: Mask, labels: NDArray[np.int64]
         return False
     held = cons.mode_mask & mask & np.isfinite(cons.mode_target_map_mm)
     return bool(np.all(np.bincount(labels[held], minlength=n_parts + 1)[1:] > 0))
-
-
-def _solve_held_parts(
-    geo: FrontGeometry, s: F64, s_stride: int, n: float, n_group: float, params: SolverParams,
-    cons: FrontConstraints, strides: list[int], labels: NDArray[np.int64], n_parts: int,
-) -> tuple[F64, int, FrontFit | None, bool, F64 | None]:
-    """One solve per part, its mode held at the mean of its own targets (markers: each part at its own)."""
-    assert cons.mode_mask is not None and cons.mode_target_map_mm is not None
-    out = np.full(geo.mask.shape, np.nan)
-    iterations, fit, settled = 0, None, True
-    largest = int(np.argmax(np.bincount(labels[geo.mask])))
-    for k in range(1, n_parts + 1):
-        part = labels == k
-        held = cons.mode_mask & part & np.isfinite(cons.mode_target_map_mm)
-        g = FrontGeometry(geo.rays, geo.board1, geo.exit_dir, geo.path, geo.cf, part)
-        passes = [st for st in strides if st == 1 or int(part[::st, ::st].sum()) >= 16] or [1]
-        cons_k = replace(cons, mode_mask=held, mode_target_mm=float(np.mean(cons.mode_target_map_mm[held])))
-        s_k, it, fit_k = coarse_to_fine(g, s, s_stride, n, n_group, params, cons_k, passes)
-        out[part] = s_k[part]
-        iterations += it
-        settled = settled and fit_k is not None and fit_k.settled(settle_tol_mm(params))
-        fit = fit_k if k == largest or fit is None else fit
-    return out, iterations, fit, settled, None
