@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from dataclasses import replace
@@ -11,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from glassgauge.camera import Intrinsics, pixel_rays
 from glassgauge.capture import CaptureSet, write_capture
@@ -67,10 +69,11 @@ def test_fitted_curve_matches_the_simulated_wiggling_within_0_1_mm():
 
 
 def test_curve_file_round_trip_and_bad_files(tmp_path: Path):
-    curve = DepthCurve(np.array([800.0, 900.0, 1000.0]), np.array([0.5, -0.5, 0.25]), 0.01, "test")
+    curve = DepthCurve(np.array([800.0, 900.0, 1000.0]), np.array([0.5, -0.5, 0.25]), 0.01, "test", 7.5)
     path = write_depth_curve(curve, tmp_path / "c.json")
     back = read_depth_curve(path)
     assert np.array_equal(back.distance_mm, curve.distance_mm) and back.sigma_mm == 0.01
+    assert back.correlation_mm == 7.5
     assert back.correction_mm(np.array([850.0]))[0] == pytest.approx(0.0)
     assert np.isnan(back.correction_mm(np.array([700.0, np.nan]))).all()
     with pytest.raises(GlassgaugeError, match="exists"):
@@ -80,6 +83,48 @@ def test_curve_file_round_trip_and_bad_files(tmp_path: Path):
         read_depth_curve(tmp_path / "bad.json")
     with pytest.raises(GlassgaugeError, match="increasing"):
         DepthCurve(np.array([2.0, 1.0]), np.array([0.0, 0.0]))
+    with pytest.raises(GlassgaugeError, match="correlation_mm"):
+        DepthCurve(np.array([1.0, 2.0]), np.array([0.0, 0.0]), 0.01, "", -1.0)
+    # A file without the correlation length (written before it existed) reads as unknown.
+    data = json.loads(path.read_text())
+    del data["correlation_mm"]
+    (tmp_path / "old.json").write_text(json.dumps(data))
+    assert read_depth_curve(tmp_path / "old.json").correlation_mm == 0.0
+
+
+def test_combination_sigma_closed_forms():
+    table = np.arange(600.0, 1600.0, 5.0)
+    curve = DepthCurve(table, np.zeros_like(table), 0.01, "t", 7.5)
+    unknown = replace(curve, correlation_mm=0.0)
+    near, far = np.full(50, 900.0), np.full(50, 1200.0)
+    w = np.ones(50)
+    # Groups far apart (>> l), each at one distance: independent, sigma sqrt(sum s^2).
+    assert curve.combination_sigma_mm([(1.0, near), (-1.0, far)], w) == pytest.approx(0.01 * math.sqrt(2), rel=1e-3)
+    # Two groups at the same distance with opposite signs cancel.
+    assert curve.combination_sigma_mm([(1.0, near), (-1.0, near)], w) == pytest.approx(0.0, abs=1e-9)
+    # Delta apart: 2 sigma^2 (1 - exp(-Delta^2 / 4 l^2)).
+    expect = 0.01 * math.sqrt(2.0 * (1.0 - math.exp(-(17.0**2) / (4 * 7.5**2))))
+    assert curve.combination_sigma_mm([(1.0, near + 17.0), (-1.0, near)], w) == pytest.approx(expect, rel=2e-3)
+    # Unknown correlation: each group's error shared by its pixels, as before.
+    assert unknown.combination_sigma_mm([(1.0, near), (-1.0, far), (1.0, far), (-1.0, near)], w) == pytest.approx(0.02)
+
+
+def test_combination_sigma_matches_smoothed_independent_bins():
+    """Monte Carlo: independent 5 mm bins smoothed by 1.5 bins, the pixels spread over 60 mm."""
+    rng = np.random.default_rng(3)
+    table = np.arange(600.0, 1600.0, 5.0)
+    kernel_sum_sq = 1.0 / (2.0 * math.sqrt(math.pi) * 1.5)
+    curve = DepthCurve(table, np.zeros_like(table), math.sqrt(kernel_sum_sq), "t", 7.5)
+    d1 = rng.uniform(860.0, 920.0, 400)
+    groups = [(1.0, d1 + 300.0 + 8.0), (-1.0, d1 + 300.0), (-1.0, d1 + 8.0), (1.0, d1)]
+    a = rng.uniform(0.5, 1.5, d1.size)
+    draws = []
+    for _ in range(2000):
+        err = ndimage.gaussian_filter1d(rng.normal(size=table.size), 1.5, mode="nearest")
+        draws.append(sum(s * np.sum(a * np.interp(d, table, err)) for s, d in groups) / a.sum())
+    stated = curve.combination_sigma_mm(groups, a)
+    assert stated < 0.5 * 2.0 * curve.sigma_mm  # spread pixels and close pairs average the error down
+    assert float(np.std(draws)) == pytest.approx(stated, rel=0.12)
 
 
 def test_fit_rejects_too_few_readings():

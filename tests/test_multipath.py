@@ -22,6 +22,7 @@ from glassgauge.reconstruct.corrections import CorrectionParams
 from glassgauge.reconstruct.depth import depth_stack_to_path, prepare_depth
 from glassgauge.reconstruct.depth_curve import DepthCurve
 from glassgauge.reconstruct.multipath import (
+    _misfit_var,
     constrained_strength,
     gap_sensitivity,
     multipath_error_mm,
@@ -210,6 +211,26 @@ def test_no_correction_invented_on_an_ideal_capture():
     assert r <= 3.0 * u
     # What it applied moves the thickness by less than the uncertainty it states for it.
     assert abs(on["bias_mm"] - off["bias_mm"]) <= 1.96 * budget["multipath"] + 1e-6
+
+
+def test_misfit_is_not_invented_from_the_references_correlated_noise():
+    """m holds the references' smoothed noise: correlated over pixels, it is noise, not a varying return."""
+    rng = np.random.default_rng(5)
+    ok = np.zeros((200, 200), dtype=bool)
+    ok[10:190, 10:190] = True
+    # Per pixel as on a full-resolution plate: the objects' noise and the two references' (about as large).
+    white, shared = 0.3, 0.42
+    smoothed = ndimage.gaussian_filter(rng.normal(0.0, shared, ok.shape), 4.0, mode="nearest")
+    res = (rng.normal(0.0, white, ok.shape) + smoothed)[ok]
+    var = np.full(res.size, white**2)
+    # Smoothed once more by 4 px: per pixel sigma^2 / (4 pi (4^2 + 4^2)).
+    correlated = np.full(ok.shape, shared**2 / (4.0 * math.pi * 32.0))
+    assert _misfit_var(res, var, ok, 4.0) > 0.0
+    assert _misfit_var(res, var, ok, 4.0, correlated) == 0.0
+    # A real structure on top of it is still found, at about its variance.
+    _, xx = np.nonzero(ok)
+    structure = 0.05 * np.sin(2 * np.pi * xx / 60.0)
+    assert _misfit_var(res + structure, var, ok, 4.0, correlated) == pytest.approx(0.05**2 / 2, rel=0.5)
 
 
 # ----------------------------------------------------------------------------- position not determined: the profile

@@ -67,12 +67,19 @@ class DepthCurve:
         fit, per bin, and the bins' scatter), mm.
     source : str
         Where it came from.
+    correlation_mm : float
+        Correlation length ``l`` of the error of ``w``: errors at distances
+        ``Delta`` apart correlate as ``exp(-Delta^2 / (4 l^2))`` (independent
+        bins smoothed by a Gaussian of width ``l``), mm. 0: not known; each
+        distance's error is then taken as shared by all distances of a
+        group (:meth:`combination_sigma_mm`).
     """
 
     distance_mm: F64
     error_mm: F64
     sigma_mm: float = 0.0
     source: str = ""
+    correlation_mm: float = 0.0
 
     def __post_init__(self) -> None:
         d = np.asarray(self.distance_mm, dtype=np.float64)
@@ -85,6 +92,8 @@ class DepthCurve:
             raise GlassgaugeError("depth curve: expected finite values and strictly increasing distance_mm")
         if not (math.isfinite(self.sigma_mm) and self.sigma_mm >= 0):
             raise GlassgaugeError(f"depth curve: sigma_mm expected >= 0, got {self.sigma_mm!r}")
+        if not (math.isfinite(self.correlation_mm) and self.correlation_mm >= 0):
+            raise GlassgaugeError(f"depth curve: correlation_mm expected >= 0, got {self.correlation_mm!r}")
         object.__setattr__(self, "distance_mm", d)
         object.__setattr__(self, "error_mm", e)
 
@@ -110,6 +119,53 @@ class DepthCurve:
             inside = np.isfinite(d) & (d >= lo) & (d <= hi)
         return np.where(inside, np.interp(np.nan_to_num(d, nan=lo), self.distance_mm, grad), np.nan)
 
+    def combination_sigma_mm(self, terms: Sequence[tuple[float, ArrayLike]], weights: ArrayLike) -> float:
+        """Standard uncertainty, from the curve's own error, of a weighted mean of signed curve values, mm.
+
+        The quantity is ``q = sum_i a_i sum_g s_g w(d_gi) / sum_i a_i`` over
+        pixels ``i`` and groups ``g`` of distances (e.g. ``m``'s four paths:
+        object and reference at two positions). With the error of ``w``
+        stationary, of standard deviation ``sigma_mm`` and correlation
+        ``rho(Delta) = exp(-Delta^2 / (4 l^2))``::
+
+            u(q)^2 = sigma^2 h^T R h,   h = sum_gi (a_i s_g / sum a) delta(d - d_gi)
+
+        evaluated on a grid of ``l / 4`` (``R h`` a Gaussian filter). Pixels
+        spread over distances much wider than ``l`` average the error down;
+        two groups closer than ``l`` cancel. Without ``l`` (0) every group's
+        error is shared by its pixels: ``u = sigma sqrt(sum_g s_g^2)``.
+
+        Parameters
+        ----------
+        terms : sequence of (float, array_like)
+            Sign ``s_g`` and distances ``d_g`` (shape (N,) each, mm) of each group.
+        weights : array_like, shape (N,)
+            Pixel weights ``a_i``; pixels with a non-finite distance are left out.
+        """
+        if not terms:
+            return 0.0
+        a = np.asarray(weights, dtype=np.float64).ravel()
+        dists = [np.asarray(d, dtype=np.float64).ravel() for _, d in terms]
+        ok = np.isfinite(a) & np.all([np.isfinite(d) for d in dists], axis=0)
+        total = float(np.sum(a[ok]))
+        if self.sigma_mm == 0 or not ok.any() or total == 0:
+            return 0.0
+        if self.correlation_mm == 0:
+            return float(self.sigma_mm * math.sqrt(sum(sign**2 for sign, _ in terms)))
+        step = self.correlation_mm / 4.0
+        lo = min(float(d[ok].min()) for d in dists) - 6.0 * self.correlation_mm
+        hi = max(float(d[ok].max()) for d in dists) + 6.0 * self.correlation_mm
+        h = np.zeros(math.ceil((hi - lo) / step) + 2)
+        for (sign, _), d in zip(terms, dists, strict=True):
+            pos = (d[ok] - lo) / step
+            k = np.floor(pos).astype(np.int64)
+            frac = pos - k
+            h += np.bincount(k, sign * a[ok] * (1.0 - frac), minlength=h.size)[: h.size]
+            h += np.bincount(k + 1, sign * a[ok] * frac, minlength=h.size)[: h.size]
+        width = math.sqrt(2.0) * self.correlation_mm / step
+        rh = ndimage.gaussian_filter1d(h, width, mode="constant", truncate=5.0) * math.sqrt(2.0 * math.pi) * width
+        return float(self.sigma_mm * math.sqrt(max(float(h @ rh), 0.0)) / abs(total))
+
     def to_dict(self) -> dict[str, object]:
         """Plain-JSON form (the file's content)."""
         return {
@@ -119,6 +175,7 @@ class DepthCurve:
             "distance_mm": [float(v) for v in self.distance_mm],
             "error_mm": [float(v) for v in self.error_mm],
             "sigma_mm": float(self.sigma_mm),
+            "correlation_mm": float(self.correlation_mm),
             "source": self.source,
         }
 
@@ -159,6 +216,7 @@ def read_depth_curve(path: str | os.PathLike[str]) -> DepthCurve:
             np.asarray(data["error_mm"], dtype=np.float64),
             float(data.get("sigma_mm", 0.0)),
             str(data.get("source", str(p))) or str(p),
+            float(data.get("correlation_mm", 0.0)),
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise GlassgaugeError(f"{p}: distance_mm / error_mm: expected two lists of numbers ({exc})") from exc
@@ -333,7 +391,9 @@ def fit_depth_curve(
     # Per-bin uncertainty: the scatter over the pixels of a bin, averaged down, or the bins' own scatter.
     n_per_bin = max(float(np.median(counts[counts >= need])), 1.0)
     sigma = max(math.sqrt(resid_rms**2 / n_per_bin), _bin_scatter_sigma(med, smooth_bins))
-    return DepthCurve(table_d, table_w, sigma, source)
+    # Independent bins smoothed by s bins correlate over s bins; unsmoothed, over about half a bin.
+    correlation = bin_mm * (smooth_bins if smooth_bins > 0.5 else 0.5)
+    return DepthCurve(table_d, table_w, sigma, source, correlation)
 
 
 def _bin_scatter_sigma(medians: F64, smooth_bins: float) -> float:

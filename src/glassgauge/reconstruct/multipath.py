@@ -32,7 +32,10 @@ its standard uncertainty enters ``u(r)``. The smoothed references' noise
 averaged over the object (:func:`reference_mean_sigma_mm`) is added to the
 noise model's variance; the tile jackknife, taken where it is larger, holds
 it already (the smoothing spans a few pixels, a tile tens). The fit's misfit
-(the smoothed residual beyond its noise) has no known cause: where a return
+(the smoothed residual beyond its noise, the references' smoothed noise
+included: correlated over the smoothing, it is not in the per-pixel
+variance of ``m`` but, smoothed again, keeps half what the objects' white
+noise of the same raw variance keeps) has no known cause: where a return
 is applied it is carried to the position-1 path as a varying strength, by
 ``RMS G(t_1) / RMS dG`` (the larger choice), else as half its variance. A
 second return only lengthens a
@@ -61,7 +64,12 @@ from glassgauge.capture import CaptureSet
 from glassgauge.reconstruct.corrections import CorrectionParams, CorrectionReport, drift_offset_sigma_mm
 from glassgauge.reconstruct.depth import depth_stack_to_path
 from glassgauge.reconstruct.depth_curve import DepthCurve
-from glassgauge.reconstruct.multipath_data import fit_pixels, position_difference, reference_mean_sigma_mm
+from glassgauge.reconstruct.multipath_data import (
+    fit_pixels,
+    position_difference,
+    reference_mean_sigma_mm,
+    reference_smoothed_var_mm2,
+)
 from glassgauge.reconstruct.multipath_model import (
     ReturnPair,
     curve_wiggle_mm,
@@ -238,8 +246,14 @@ def _block_jackknife_var(pair: ReturnPair, m: F64, var: F64, keep: Mask, n_block
     return float((len(vals) - 1) / len(vals) * np.sum((vals - vals.mean()) ** 2))
 
 
-def _misfit_var(res: F64, var: F64, ok: Mask, sigma_px: float) -> float:
-    """Variance of the smoothed residual field beyond what its noise gives (0 when not above it)."""
+def _misfit_var(res: F64, var: F64, ok: Mask, sigma_px: float, correlated_var: F64 | None = None) -> float:
+    """Variance of the smoothed residual field beyond what its noise gives (0 when not above it).
+
+    The noise is the pixels' own (``var``, white: its smoothed variance is
+    ``sum k^2 v / (sum k)^2``) plus ``correlated_var``, the smoothed variance
+    of noise that neighbouring pixels share (the references' smoothed
+    departure, :func:`reference_smoothed_var_mm2`), shape (H, W).
+    """
     vals = np.zeros(ok.shape)
     vals[ok] = res
     noise = np.zeros(ok.shape)
@@ -251,6 +265,8 @@ def _misfit_var(res: F64, var: F64, ok: Mask, sigma_px: float) -> float:
         # Variance of a normalised Gaussian mean: sum k^2 v / (sum k)^2, k^2 a Gaussian of sigma / sqrt(2).
         k2 = ndimage.gaussian_filter(noise, sigma_px / math.sqrt(2.0), mode="constant") / (4 * math.pi * sigma_px**2)
         noise_smooth = k2 / den**2
+    if correlated_var is not None:
+        noise_smooth = noise_smooth + correlated_var
     inside = ok & (den > 0.5)
     if inside.sum() < 10:
         return 0.0
@@ -381,14 +397,15 @@ def estimate_multipath(
     ref_r = reference_mean_sigma_mm(capture, keep) / mean_dg
     sig_stat2 = max(float(mean_basis @ cov @ mean_basis) + ref_r**2, jackknife)
     curve_sigma = 0.0 if curve is None else float(curve.sigma_mm)
-    sig_off = math.hypot(offset_sigma_mm, 2.0 * curve_sigma) / mean_dg
+    sig_off = math.hypot(offset_sigma_mm, _curve_mean_sigma_mm(pair, paths, keep, vk)) / mean_dg
     fitted_sigma = math.sqrt(sig_stat2 + sig_off**2)
     strength, strength_sigma = constrained_strength(fitted, fitted_sigma)
     g_typ = float(np.sqrt(np.mean(full.response(last=False)[ok] ** 2)))
     # The misfit of m: its cause is not known, so an applied return's is carried as a varying strength (by
     # G / dG, the larger; half its variance left pmma12 at coverage 0.909 with an exact curve), else as half.
     lever = g_typ / max(float(np.sqrt(np.mean(dg[keep] ** 2))), 1e-9) if strength > 0 else math.sqrt(0.5)
-    misfit = math.sqrt(_misfit_var(res, vk, keep, misfit_sigma_px)) * lever
+    shared = reference_smoothed_var_mm2(capture, misfit_sigma_px)
+    misfit = math.sqrt(_misfit_var(res, vk, keep, misfit_sigma_px, shared)) * lever
     # A common error of the gap (and of W(D + t) - W(D), the curve's at two distances) moves the strength the
     # fit finds and the error it predicts (applied fits only).
     gap_sigma = math.hypot(gap_sigma_mm, math.sqrt(2.0) * curve_sigma)
@@ -437,6 +454,19 @@ def _pair_of(capture: CaptureSet, paths: LightPaths, rec: Reconstruction, curve:
     dk = depth_stack_to_path(capture.positions[-1].object.depth_mm, capture.sensor)[0]
     middle = 0.5 * (float(np.max(curve.error_mm)) + float(np.min(curve.error_mm)))
     return ReturnPair(t1, t1 + sep, d1, np.asarray(dk, dtype=np.float64), curve, middle)
+
+
+def _curve_mean_sigma_mm(pair: ReturnPair, paths: LightPaths, keep: Mask, var: F64) -> float:
+    """The curve's own error in the fit's weighted mean of ``m``, mm: four paths per pixel, object and reference.
+
+    The references' paths are taken as the board points' ranges (within a
+    few mm of the rays' own: far below the error's correlation length).
+    """
+    if pair.curve is None:
+        return 0.0
+    refs = [np.linalg.norm(np.asarray(b)[keep], axis=-1) for b in (paths.board1_mm, np.asarray(paths.board_mm)[-1])]
+    terms = [(1.0, pair.dk), (-1.0, refs[1]), (-1.0, pair.d1), (1.0, refs[0])]
+    return pair.curve.combination_sigma_mm(terms, pair.response() / var)
 
 
 def _beyond_curve(pair: ReturnPair, m: F64, var: F64) -> tuple[float, tuple[str, ...]]:

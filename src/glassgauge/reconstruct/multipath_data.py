@@ -16,13 +16,16 @@ from glassgauge.patterns.board import fit_plane_robust
 from glassgauge.reconstruct.depth import depth_stack_to_path
 from glassgauge.reconstruct.paths import LightPaths
 
-__all__ = ["fit_pixels", "position_difference", "reference_mean_sigma_mm"]
+__all__ = ["fit_pixels", "position_difference", "reference_mean_sigma_mm", "reference_smoothed_var_mm2"]
+
+#: Gaussian width of the references' smoothed departure from their planes, pixels.
+REFERENCE_SMOOTHING_PX = 4.0
 
 F64 = NDArray[np.float64]
 Mask = NDArray[np.bool_]
 
 
-def _smooth_reference(ref_mm: F64, rays: F64, sigma_px: float = 4.0) -> tuple[F64, F64 | None]:
+def _smooth_reference(ref_mm: F64, rays: F64, sigma_px: float = REFERENCE_SMOOTHING_PX) -> tuple[F64, F64 | None]:
     """The reference path without its noise (its fitted board plane plus the smoothed departure), and the normal."""
     ok = np.isfinite(ref_mm)
     if ok.sum() < 100:
@@ -37,7 +40,16 @@ def _smooth_reference(ref_mm: F64, rays: F64, sigma_px: float = 4.0) -> tuple[F6
         return np.where(ok & (den > 1e-3), plane + num / den, np.nan), np.asarray(normal, dtype=np.float64)
 
 
-def reference_mean_sigma_mm(capture: CaptureSet, region: Mask, sigma_px: float = 4.0) -> float:
+def _reference_sigmas(capture: CaptureSet) -> list[F64]:
+    """Frame-spread standard deviation of the first and last positions' reference paths, mm (NaN invalid)."""
+    out = []
+    for pos in (capture.positions[0], capture.positions[-1]):
+        path, sigma, _ = depth_stack_to_path(pos.reference.depth_mm, capture.sensor)
+        out.append(np.where(np.isfinite(path) & np.isfinite(sigma), sigma, np.nan))
+    return out
+
+
+def reference_mean_sigma_mm(capture: CaptureSet, region: Mask, sigma_px: float = REFERENCE_SMOOTHING_PX) -> float:
     """Standard uncertainty of the mean over ``region`` of ``E_K - E_1`` from the smoothed references' noise, mm.
 
     The smoothed departure is ``sum_j K_ij n_j / den_i``; its mean over the
@@ -48,14 +60,38 @@ def reference_mean_sigma_mm(capture: CaptureSet, region: Mask, sigma_px: float =
     share is independent). The two positions add.
     """
     n, total = int(region.sum()), 0.0
-    for pos in (capture.positions[0], capture.positions[-1]):
-        path, sigma, _ = depth_stack_to_path(pos.reference.depth_mm, capture.sensor)
-        ok = np.isfinite(path) & np.isfinite(sigma)
+    for sigma in _reference_sigmas(capture):
+        ok = np.isfinite(sigma)
         den = ndimage.gaussian_filter(ok.astype(np.float64), sigma_px, mode="nearest")
         inv = np.where(region & (den > 1e-3), 1.0 / np.where(den > 1e-3, den, 1.0), 0.0)
         coef = ndimage.gaussian_filter(inv, sigma_px, mode="nearest") / max(n, 1)
         total += float(np.sum((coef * np.where(ok, sigma, 0.0)) ** 2))
     return math.sqrt(total)
+
+
+def reference_smoothed_var_mm2(
+    capture: CaptureSet, extra_sigma_px: float, sigma_px: float = REFERENCE_SMOOTHING_PX
+) -> F64:
+    """Variance the smoothed references' noise leaves in ``m`` smoothed once more by ``extra_sigma_px``, mm^2.
+
+    The references enter ``m`` through their smoothed departure (kernel
+    ``sigma_px``), so their noise is correlated over a few pixels: smoothed
+    again by a Gaussian of ``extra_sigma_px`` it keeps, per pixel, about
+    ``[G_{s / sqrt 2} * sigma^2] / (4 pi s^2)`` with ``s^2 = sigma_px^2 +
+    extra_sigma_px^2`` (the two kernels compose), far more than white noise
+    of the same per-pixel variance would. The two positions add. Where a
+    reference is missing its neighbours' variance stands in.
+    """
+    s2 = sigma_px**2 + extra_sigma_px**2
+    total: F64 | None = None
+    for sigma in _reference_sigmas(capture):
+        ok = np.isfinite(sigma)
+        v = np.where(ok, sigma, 0.0) ** 2
+        num = ndimage.gaussian_filter(v, math.sqrt(s2 / 2.0), mode="nearest")
+        den = ndimage.gaussian_filter(ok.astype(np.float64), math.sqrt(s2 / 2.0), mode="nearest")
+        part = np.where(den > 1e-3, num / np.where(den > 1e-3, den, 1.0), 0.0) / (4.0 * math.pi * s2)
+        total = part if total is None else total + part
+    return np.asarray(total, dtype=np.float64)
 
 
 def _excess(obj: Condition, ref: Condition, capture: CaptureSet, rays: F64) -> tuple[F64, F64, F64 | None]:
