@@ -19,7 +19,9 @@ Terms (thickness mm, median over the measured pixels):
   average down);
 - ``drift``, ``stage``, ``amplitude``, ``depth_curve``: what is left of each sensor
   systematic after :func:`glassgauge.reconstruct.corrections.correct_capture`
-  (the error itself where its correction was off);
+  (the error itself where its correction was off); an applied depth curve's
+  as its error in the excess ``E``, whose two paths share it over the
+  curve's correlation length (``sigma_c sqrt(2 (1 - rho(E)))``);
 - ``multipath``: after the board-glass multipath fit
   (:mod:`glassgauge.reconstruct.multipath`), the strength's standard
   uncertainty times the RMS of ``G(t_1)`` and the fit's misfit beyond the
@@ -160,7 +162,7 @@ def uncertainty_budget(
     }
     resid = {} if report is None else dict(report.residual_path_mm)
     out["drift"] = c_e * resid.get("drift", 0.0)
-    out["depth_curve"] = c_e * resid.get("depth_curve", 0.0)
+    out["depth_curve"] = c_e * _curve_excess_sigma_mm(paths, valid, excess, report, resid.get("depth_curve", 0.0))
     out["multipath"] = c_e * resid.get("multipath", 0.0)
     out["amplitude"] = c_e * resid.get("amplitude", 0.0)
     # A board-plane offset u tilts V2 by about u sin(alpha) / separation; over the exit distance t it
@@ -181,6 +183,25 @@ def uncertainty_budget(
     out["wiggle_uncalibrated"] = 0.0 if applied_curve else c_e * wiggle_slope_prior * abs(excess)
     out["combined"] = math.sqrt(sum(out[k] ** 2 for k in ("depth_noise", "decoding", "position", *SYSTEMATIC_TERMS)))
     return {k: float(out[k]) for k in names}
+
+
+def _curve_excess_sigma_mm(
+    paths: LightPaths, valid: NDArray[np.bool_], excess: float, report: CorrectionReport | None, stated: float
+) -> float:
+    """The applied depth curve's error in the excess ``E = D - D_ref``, at one pixel, mm.
+
+    The object's and the reference's paths are ``E`` apart and share the
+    curve's error as far as its correlation length reaches
+    (:meth:`DepthCurve.combination_sigma_mm`: ``sigma_c sqrt(2 (1 - rho(E)))``;
+    ``sqrt(2) sigma_c`` where the length is not known). ``stated`` (the
+    report's residual) stands in where no curve object is at hand.
+    """
+    curve = None if report is None else report.depth_curve
+    path = np.asarray(paths.path_mm)[valid]
+    if curve is None or not (math.isfinite(excess) and np.isfinite(path).any()):
+        return stated
+    d = float(np.nanmedian(path))
+    return curve.combination_sigma_mm([(1.0, np.array([d])), (-1.0, np.array([d - abs(excess)]))], np.ones(1))
 
 
 def systematic_total(budget: Mapping[str, float], names: tuple[str, ...] = SYSTEMATIC_TERMS) -> float:

@@ -28,10 +28,17 @@ reflectance and the board's albedo vary slowly over the object); the linear
 one is kept only when it lowers the BIC. Since ``G(t_K) - G(t_1)`` is almost
 the same at every pixel, a residual offset between the two positions' object
 recordings (the drift fits' standard errors) is indistinguishable from ``r``:
-its standard uncertainty enters ``u(r)``. The smoothed references' noise
-averaged over the object (:func:`reference_mean_sigma_mm`) is added to the
-noise model's variance; the tile jackknife, taken where it is larger, holds
-it already (the smoothing spans a few pixels, a tile tens). The fit's misfit
+its standard uncertainty enters ``u(r)``. ``m`` holds each reference as its
+plane plus its departure smoothed over a few pixels: the smoothing takes that
+noise out of a pixel but not out of a slowly varying field, so the strength
+field is fitted with the references' raw noise variance
+(:func:`reference_noise_var_mm2`) added to ``m``'s own; the BIC's choice and
+the coefficients' covariance then hold it (before 2026-12-17 it was added to
+the mean only, and a 2.5-3.4 sigma gradient of white noise alone was taken as
+a varying return on a full-resolution pmma12: a 0.3 mm tilt of the thickness
+at coverage 0.58). ``u(r)`` is the RMS over the object of the field's
+per-pixel variance ``b^T C b``, or the tile jackknife where that is larger.
+The fit's misfit
 (the smoothed residual beyond its noise, the references' smoothed noise
 included: correlated over the smoothing, it is not in the per-pixel
 variance of ``m`` but, smoothed again, keeps half what the objects' white
@@ -67,7 +74,7 @@ from glassgauge.reconstruct.depth_curve import DepthCurve
 from glassgauge.reconstruct.multipath_data import (
     fit_pixels,
     position_difference,
-    reference_mean_sigma_mm,
+    reference_noise_var_mm2,
     reference_smoothed_var_mm2,
 )
 from glassgauge.reconstruct.multipath_model import (
@@ -92,7 +99,6 @@ __all__ = [
     "multipath_error_mm",
     "multipath_response_mm",
     "position_difference",
-    "reference_mean_sigma_mm",
     "truncated_normal_moments",
 ]
 
@@ -342,8 +348,7 @@ def estimate_multipath(
         :func:`position_difference` of ``capture`` and ``paths``, when already computed.
     offset_sigma_mm : float
         Standard uncertainty of a common offset between the two positions'
-        object paths left by the drift correction, mm (enters ``u(r)``, with
-        the smoothed references' noise, :func:`reference_mean_sigma_mm`).
+        object paths left by the drift correction, mm (enters ``u(r)``).
     gap_sigma_mm : float
         Standard uncertainty of a common error of ``t_1`` (the position's,
         e.g. a distance cue's), mm; enters the residual through
@@ -386,16 +391,18 @@ def estimate_multipath(
     xy = _image_coords(capture)
     pair = ReturnPair(full.t1[keep], full.tk[keep], full.d1[keep], full.dk[keep], curve, full.outside_mm)
     mk, vk, xyk = m[keep], var[keep], (xy[0][keep], xy[1][keep])
-    coef, cov, model, res = _fit_strength(pair, mk, vk, xyk)
-    mean_basis = np.array([1.0, float(np.mean(xyk[0])), float(np.mean(xyk[1]))])[: coef.size]
-    fitted = float(mean_basis @ coef)
-    jackknife = _block_jackknife_var(pair, mk, vk, keep) if model == "constant" else 0.0
+    # A slowly varying field sees the references' raw noise (their smoothing passes low frequencies whole):
+    # with it in the weights the coefficients' covariance, and the BIC's choice of field, hold it.
+    v_fit = vk + reference_noise_var_mm2(capture)[keep]
+    coef, cov, model, res = _fit_strength(pair, mk, v_fit, xyk)
+    basis = np.stack([np.ones_like(xyk[0]), xyk[0], xyk[1]], axis=1)[:, : coef.size]
+    fitted = float(np.mean(basis @ coef))
+    jackknife = _block_jackknife_var(pair, mk, v_fit, keep) if model == "constant" else 0.0
     mean_dg = max(abs(float(np.mean(dg[keep]))), 1e-9)
-    # The tile jackknife holds what neighbouring pixels share, the references' smoothed noise too (correlated
-    # over a few pixels, the tiles span tens): the larger of it and the noise model with that noise. Common
+    # Per pixel the field's variance is b^T C b: its RMS over the object (a linear field's gradient is
+    # uncertain too); the tile jackknife, where larger, holds what neighbouring pixels share. Common
     # offsets between the positions (drift fits, the curve's error at four distances) look like r mean(dG).
-    ref_r = reference_mean_sigma_mm(capture, keep) / mean_dg
-    sig_stat2 = max(float(mean_basis @ cov @ mean_basis) + ref_r**2, jackknife)
+    sig_stat2 = max(float(np.mean(np.einsum("ij,jk,ik->i", basis, cov, basis))), jackknife)
     curve_sigma = 0.0 if curve is None else float(curve.sigma_mm)
     sig_off = math.hypot(offset_sigma_mm, _curve_mean_sigma_mm(pair, paths, keep, vk)) / mean_dg
     fitted_sigma = math.sqrt(sig_stat2 + sig_off**2)

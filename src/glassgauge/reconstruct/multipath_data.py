@@ -16,7 +16,13 @@ from glassgauge.patterns.board import fit_plane_robust
 from glassgauge.reconstruct.depth import depth_stack_to_path
 from glassgauge.reconstruct.paths import LightPaths
 
-__all__ = ["fit_pixels", "position_difference", "reference_mean_sigma_mm", "reference_smoothed_var_mm2"]
+__all__ = [
+    "fit_pixels",
+    "position_difference",
+    "reference_mean_sigma_mm",
+    "reference_noise_var_mm2",
+    "reference_smoothed_var_mm2",
+]
 
 #: Gaussian width of the references' smoothed departure from their planes, pixels.
 REFERENCE_SMOOTHING_PX = 4.0
@@ -67,6 +73,18 @@ def reference_mean_sigma_mm(capture: CaptureSet, region: Mask, sigma_px: float =
         coef = ndimage.gaussian_filter(inv, sigma_px, mode="nearest") / max(n, 1)
         total += float(np.sum((coef * np.where(ok, sigma, 0.0)) ** 2))
     return math.sqrt(total)
+
+
+def reference_noise_var_mm2(capture: CaptureSet) -> F64:
+    """The two references' per-pixel noise variance, summed, mm^2 (0 where a reference is missing).
+
+    ``m`` holds each reference as its plane plus its smoothed departure: the
+    smoothing takes the noise out of a pixel but not out of a slowly varying
+    fit, whose coefficients see the raw noise variance (the kernel passes
+    the low frequencies whole). So a constant or linear strength field is
+    fitted with this added to ``m``'s own variance.
+    """
+    return np.asarray(sum(np.nan_to_num(sigma) ** 2 for sigma in _reference_sigmas(capture)), dtype=np.float64)
 
 
 def reference_smoothed_var_mm2(
