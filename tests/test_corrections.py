@@ -23,6 +23,8 @@ from glassgauge.reconstruct.corrections import (
     fit_difference_plane,
     stage_std_mm,
 )
+from glassgauge.reconstruct.recordings import RecordingPaths
+from glassgauge.reconstruct.stage_readings import DEFAULT_STAGE_TURN_MRAD, reference_planes
 from glassgauge.report.summary import summarize
 from glassgauge.simulate import SensorSpec, builtin_scene, simulate_capture
 from glassgauge.simulate.sensor_errors import SensorErrors, recording_times_s
@@ -110,6 +112,26 @@ def test_budget_in_summary_and_ideal_capture_barely_changed():
     terms = [v for k, v in budget.items() if k != "combined"]
     assert budget["combined"] == pytest.approx(math.sqrt(sum(v * v for v in terms)), rel=1e-9)
     assert budget["depth_noise"] > budget["drift"]
+
+
+def test_a_drift_tilt_between_the_references_is_no_turn_of_the_board():
+    """The stage translates the board: a drift that tilts across the image must not turn the far plane."""
+    tilted = replace(DRIFT, drift_tilt_mm=0.5)
+    _, report = correct_capture(small_capture(tilted))
+    times = recording_times_s(tilted, 2)
+    warm = [1 - math.exp(-t / 240.0) for t in times.ravel()]
+    # Before: the far plane turned by the tilt's change between the references over the board's distance.
+    turn = 1e3 * 0.5 * (warm[2] - warm[0]) / 1150.0
+    assert report.stage_turn_mrad["far"] == pytest.approx(turn, rel=0.35)
+    # After: the corrected references are parallel (to the plane fits' noise: 0.05 mrad on the ideal
+    # capture) and the stage's separation apart.
+    work = RecordingPaths(correct_capture(small_capture(tilted))[0])
+    (n1, c1, _), (nk, ck, _) = reference_planes(work)
+    assert 1e3 * math.acos(min(1.0, float(n1 @ nk))) < 0.25 * turn
+    stages = [p.stage_mm or 0.0 for p in small_capture(tilted).positions]
+    assert ck - c1 == pytest.approx(abs(stages[-1] - stages[0]), abs=0.02)
+    # The stated stage term holds a real turn of the stage (the data cannot tell it from a drift).
+    assert report.stage_sigma_mm > 1e-3 * DEFAULT_STAGE_TURN_MRAD * 100.0
 
 
 def test_stage_readings_missing_is_noted():

@@ -178,6 +178,9 @@ class CorrectionReport:
     stage_offset_mm : dict
         Per position ``k >= 2``, the measured minus the stage separation, mm
         (before the correction).
+    stage_turn_mrad : dict
+        Per position ``k >= 2``, the angle between its reference plane and
+        position 1's, mrad (before the correction).
     amplitude_slope_mm : dict
         Per position, the fitted slope ``k`` of the amplitude offset
         ``k ln(a_ref / a)``, mm per e-fold (from the dark-pattern depth).
@@ -218,6 +221,7 @@ class CorrectionReport:
     drift_sigma_mm: dict[str, float] = field(default_factory=dict)
     direct_px: dict[str, int] = field(default_factory=dict)
     stage_offset_mm: dict[str, float] = field(default_factory=dict)
+    stage_turn_mrad: dict[str, float] = field(default_factory=dict)
     stage_sigma_mm: float = 0.0
     reference_residual_mm: dict[str, float] = field(default_factory=dict)
     amplitude_slope_mm: dict[str, float] = field(default_factory=dict)

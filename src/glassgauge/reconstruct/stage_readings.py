@@ -1,14 +1,21 @@
 """The stage readings as a constraint on the separation of the board planes (docs/sensor-errors.md).
 
-The translation stage moves the board along its normal, so the board planes
-fitted to the reference recordings of positions ``1`` and ``k``, ``n . X = c``,
-must satisfy ``c_k - c_1 = |s_k - s_1|`` for the readings ``s``. A discrepancy
-``e_k`` (a drift between the reference recordings, wiggling at the two
-distances, or a reading that is off: the data cannot tell them apart) tilts
-every exit direction; every path of position ``k`` is shifted by
-``-e_k / median(n . V1)``, which moves its plane by ``-e_k`` on average. What is
-left is the readings' stated standard uncertainty (:func:`stage_std_mm`) and
-the plane fits' standard errors.
+The translation stage moves the board along its normal without turning it,
+so the board planes fitted to the reference recordings of positions ``1`` and
+``k``, ``n . X = c``, must be parallel and satisfy ``c_k - c_1 = |s_k - s_1|``
+for the readings ``s``. A discrepancy (a drift between the reference
+recordings, which is a path offset that may vary across the image, wiggling at
+the two distances, or a reading that is off: the data cannot tell them apart)
+tilts every exit direction. Every path of position ``k`` is shifted by the
+field ``a + b x_u + c y_u`` (normalised image coordinates) that brings its
+plane, in least squares, onto ``n_1 . X = c_1 + |s_k - s_1|``: the offset
+``e_k`` and the relative turn of the planes together (a drift's tilt across
+the image reads as a turn; before 2026-12-17 only the offset was taken out,
+and the realistic preset's 0.5 mm drift tilt left the far plane turned by
+0.26 mrad). What is left is the readings' stated standard uncertainty
+(:func:`stage_std_mm`), a real turn of the stage between readings (its pitch
+and yaw, :data:`DEFAULT_STAGE_TURN_MRAD`), which the correction would take
+for a drift, and the plane fits' standard errors.
 """
 
 from __future__ import annotations
@@ -27,13 +34,23 @@ from glassgauge.validation import number_in_range
 if TYPE_CHECKING:
     from glassgauge.reconstruct.corrections import CorrectionParams, CorrectionReport
 
-__all__ = ["DEFAULT_STAGE_STD_MM", "check_stage_std_mm", "correct_stage", "reference_planes", "stage_std_mm"]
+__all__ = [
+    "DEFAULT_STAGE_STD_MM",
+    "DEFAULT_STAGE_TURN_MRAD",
+    "check_stage_std_mm",
+    "correct_stage",
+    "reference_planes",
+    "stage_std_mm",
+]
 
 F64 = NDArray[np.float64]
 
 
 #: Standard uncertainty of a stage reading when neither the caller nor the capture states one, mm.
 DEFAULT_STAGE_STD_MM = 0.02
+
+#: Standard uncertainty of the board's turn between stage readings (a linear stage's pitch and yaw), mrad.
+DEFAULT_STAGE_TURN_MRAD = 0.05
 
 
 def check_stage_std_mm(value: object, name: str) -> float:
@@ -96,16 +113,50 @@ def correct_stage(work: RecordingPaths, params: CorrectionParams, report: Correc
         measured = ck - c1
         offset = measured - math.copysign(abs(float(stages[k] or 0.0) - float(stages[0] or 0.0)), measured)
         report.stage_offset_mm[positions[k].name] = offset
-        sig = math.sqrt(2.0 * float(params.stage_sigma_mm or 0.0) ** 2 + s1**2 + sk**2)
+        # A real turn of the stage (axis unknown) moves the plane by about its RMS lever over the board.
+        turn_mm = 1e-3 * DEFAULT_STAGE_TURN_MRAD * _board_lever_mm(work, k)
+        sig = math.sqrt(2.0 * float(params.stage_sigma_mm or 0.0) ** 2 + s1**2 + sk**2 + turn_mm**2)
         offsets2.append(sig**2 if params.stage else offset**2 + sig**2)
+        report.stage_turn_mrad[positions[k].name] = 1e3 * math.radians(angle)
         if params.stage:
-            # A drift is a path offset common to the recording: one shift of every path that moves the
-            # plane by -offset on average (a plane translation would bend it by 1 - cos(ray angle)).
-            cos_k = float(np.median((work.rays @ n1)[np.isfinite(work.mean(k, "reference"))]))
-            shift = np.full(work.to_depth.shape, -offset / cos_k)
+            shift = _parallel_shift(work, k, n1, ck - offset)
             work.add_shift(k, "reference", shift)
             work.add_shift(k, "object", shift)
     stage_resid = math.sqrt(max(offsets2)) if offsets2 else 0.0
     report.applied["stage"] = params.stage and bool(report.stage_offset_mm)
     report.stage_sigma_mm = stage_resid
     report.residual_path_mm["stage"] = stage_resid
+
+
+def _parallel_shift(work: RecordingPaths, k: int, normal: F64, offset_mm: float) -> F64:
+    """Path shift ``a + b x_u + c y_u`` (H, W) that brings recording ``k``'s reference onto ``normal . X = offset_mm``.
+
+    A drift is a path offset of the recording (varying slowly across the
+    image), so the shift is fitted along the rays, in least squares over the
+    reference's pixels within 3 robust sigmas of the fit: on a plane ``d* =
+    offset / (n . V)``, for a small turn and offset the field is linear in
+    the image coordinates to well below the noise.
+    """
+    path = work.mean(k, "reference")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        need = offset_mm / (work.rays @ normal) - path
+    ok = np.isfinite(need)
+    design = np.stack([np.ones(int(ok.sum())), work.x_u[ok], work.y_u[ok]], axis=1)
+    y = need[ok]
+    keep = np.ones(y.size, dtype=bool)
+    for _ in range(2):
+        coef = np.linalg.lstsq(design[keep], y[keep], rcond=None)[0]
+        res = y - design @ coef
+        scale = 1.4826 * float(np.median(np.abs(res[keep] - np.median(res[keep])))) + 1e-9
+        keep = np.abs(res) <= 3.0 * scale
+    return np.asarray(coef[0] + coef[1] * work.x_u + coef[2] * work.y_u, dtype=np.float64)
+
+
+def _board_lever_mm(work: RecordingPaths, k: int) -> float:
+    """RMS distance of recording ``k``'s reference points from their centroid, mm (a turn's lever)."""
+    path = work.mean(k, "reference")
+    ok = np.isfinite(path)
+    if not ok.any():
+        return 0.0
+    pts = path[ok, None] * work.rays[ok]
+    return float(np.sqrt(np.mean(np.sum((pts - pts.mean(axis=0)) ** 2, axis=1))))
