@@ -119,7 +119,7 @@ def correct_stage(work: RecordingPaths, params: CorrectionParams, report: Correc
         offsets2.append(sig**2 if params.stage else offset**2 + sig**2)
         report.stage_turn_mrad[positions[k].name] = 1e3 * math.radians(angle)
         if params.stage:
-            shift = _parallel_shift(work, k, n1, ck - offset)
+            shift = _parallel_shift(work, k, (nk, ck), (n1, ck - offset))
             work.add_shift(k, "reference", shift)
             work.add_shift(k, "object", shift)
     stage_resid = math.sqrt(max(offsets2)) if offsets2 else 0.0
@@ -128,23 +128,29 @@ def correct_stage(work: RecordingPaths, params: CorrectionParams, report: Correc
     report.residual_path_mm["stage"] = stage_resid
 
 
-def _parallel_shift(work: RecordingPaths, k: int, normal: F64, offset_mm: float) -> F64:
-    """Path shift ``a + b x_u + c y_u`` (H, W) that brings recording ``k``'s reference onto ``normal . X = offset_mm``.
+def _parallel_shift(
+    work: RecordingPaths, k: int, measured: tuple[F64, float], target: tuple[F64, float], window_mm: float = 20.0
+) -> F64:
+    """Path shift ``a + b x_u + c y_u`` (H, W) that brings recording ``k``'s reference onto the ``target`` plane.
 
     A drift is a path offset of the recording (varying slowly across the
     image), so the shift is fitted along the rays, in least squares over the
-    reference's pixels within 3 robust sigmas of the fit: on a plane ``d* =
-    offset / (n . V)``, for a small turn and offset the field is linear in
-    the image coordinates to well below the noise.
+    board's pixels: within ``window_mm`` of the ``measured`` plane ``(n, c)``
+    (what lies beside the board stays out), then within 3 robust sigmas of
+    the fit. On a plane ``d* = c / (n . V)``, for a small turn and offset the
+    field is linear in the image coordinates to well below the noise.
     """
     path = work.mean(k, "reference")
     with np.errstate(invalid="ignore", divide="ignore"):
-        need = offset_mm / (work.rays @ normal) - path
-    ok = np.isfinite(need)
+        on_board = np.abs(path * (work.rays @ measured[0]) - measured[1]) <= window_mm
+        need = target[1] / (work.rays @ target[0]) - path
+    ok = np.isfinite(need) & on_board
+    if ok.sum() < 100:
+        return np.zeros(path.shape)
     design = np.stack([np.ones(int(ok.sum())), work.x_u[ok], work.y_u[ok]], axis=1)
     y = need[ok]
     keep = np.ones(y.size, dtype=bool)
-    for _ in range(2):
+    for _ in range(3):
         coef = np.linalg.lstsq(design[keep], y[keep], rcond=None)[0]
         res = y - design @ coef
         scale = 1.4826 * float(np.median(np.abs(res[keep] - np.median(res[keep])))) + 1e-9
