@@ -31,6 +31,7 @@ __all__ = [
 ]
 
 I64 = NDArray[np.int64]
+_MU_START = 1e-4  # LM's start damping, relative to the diagonal of J^T J
 _T = TypeVar("_T", bound=np.generic)
 
 
@@ -412,6 +413,7 @@ def gauss_newton(
     iterations: int,
     tol: float,
     constraints: FrontConstraints | None = None,
+    step_mm: float = 0.0,
 ) -> FrontFit:
     """Levenberg-Marquardt on the front ranges with both surfaces' normal consistency.
 
@@ -425,7 +427,14 @@ def gauss_newton(
     (:meth:`PixelModel.derivatives`); every pair row of the Jacobian has two
     entries, so ``J^T J`` is assembled directly on the fixed pattern of
     neighbour pairs. A pair with an infeasible end contributes nothing; every
-    infeasible pixel adds 1e6 to the cost.
+    infeasible pixel adds 1e6 to the cost. The iterations end when a step
+    moves no range by more than ``tol`` times the median range, or (``step_mm``
+    > 0) when a step at the start's damping moves none by more than
+    ``step_mm``. The latter only where a constraint holds the position mode
+    (the energy's profile): there the step is Gauss-Newton's, which converges
+    quadratically; with the mode free, the damping scales the step along that
+    nearly flat direction, and small steps add up (a noise-free wedge's front
+    stops 0.06 mm short with ``step_mm`` = 1e-3).
 
     Returns
     -------
@@ -445,7 +454,7 @@ def gauss_newton(
         # Pixels that lost their physical path count as a large residual.
         return float(r @ r) + 1e6 * float((~feasible).sum())
 
-    c_now, mu, converged, it, last = cost(r_all, ok), 1e-4, False, 0, float("nan")
+    c_now, mu, converged, it, last = cost(r_all, ok), _MU_START, False, 0, float("nan")
     while it < iterations and derivs is not None:
         it += 1
         diag, off, grad = system.normal_equations(r_all, derivs)
@@ -463,7 +472,8 @@ def gauss_newton(
             break
         s_vec = trial
         last = float(np.max(np.abs(step)))
-        small = last < tol * float(np.median(s_vec))
+        # Under heavy damping a step is small because of mu, not because the minimum is near.
+        small = last < tol * float(np.median(s_vec)) or (last < step_mm and mu <= _MU_START)
         mu = max(mu / 5.0, 1e-10)
         r_all, ok, derivs = system.residuals(s_vec, True)
         c_now = cost(r_all, ok)

@@ -210,16 +210,20 @@ def _feasible_means(
 
 
 def _profile_energy(
-    geo: FrontGeometry, s: F64, targets: F64, n: float, n_group: float,
+    geo: FrontGeometry, s: F64, targets: F64, n: float, n_group: float, step_mm: float = 0.0,
 ) -> tuple[list[float], list[F64], list[float]]:
-    """Pair energy with the mean range constrained to each target (warm-started from the previous one)."""
+    """Pair energy with the mean range constrained to each target (warm-started from the previous one).
+
+    Each solve also stops once an undamped step moves no range by more than
+    ``step_mm`` (:func:`.front.gauss_newton`; 0: the LM's relative 1e-10 alone).
+    """
     energies, fronts, dofs = [], [], []
     cur = s
     for target in targets:
         mean0 = float(np.nanmean(cur[geo.mask & np.isfinite(cur)]))
         start = cur * (target / mean0)
         cons = FrontConstraints(mode_mask=geo.mask, mode_target_mm=float(target), mode_std_mm=1e-3)
-        fit = gauss_newton(geo, start, n, n_group, iterations=20, tol=1e-10, constraints=cons)
+        fit = gauss_newton(geo, start, n, n_group, iterations=20, tol=1e-10, constraints=cons, step_mm=step_mm)
         energies.append(fit.energy_mm2)
         fronts.append(fit.s)
         dofs.append(float(max(fit.residual_var_mm2, 0.0)))
@@ -274,14 +278,16 @@ def profile_position(
         # A single feasible position: the grid's spacing is all that is known of it.
         return s, float(np.nanmean(s[geo.mask])), float(max(hi, 1.0) * 0.01), True, []
     grid = np.linspace(lo, hi, params.profile_steps)
-    energies, fronts, _ = _profile_energy(geo, s, grid, n, n_group)
+    # A thousandth of the position tolerance: the energies are exact to far below the profile's noise.
+    step_mm = 0.1 * settle_tol_mm(params)
+    energies, fronts, _ = _profile_energy(geo, s, grid, n, n_group, step_mm)
     profile = list(zip(grid.tolist(), fronts, strict=True))
     e_grid = np.asarray(energies)
     k = int(np.argmin(e_grid / grid))
     systematic = 0.5 * abs(_vertex(grid, e_grid) - _vertex(grid, e_grid / grid**2))
     step = grid[1] - grid[0]
     fine = np.linspace(max(lo, grid[k] - step), min(hi, grid[k] + step), max(5, params.profile_steps // 2 + 1))
-    e_f, fr_f, var_f = _profile_energy(geo, fronts[k], fine, n, n_group)
+    e_f, fr_f, var_f = _profile_energy(geo, fronts[k], fine, n, n_group, step_mm)
     kf = int(np.argmin(np.asarray(e_f) / fine))
     at_edge = (k == 0 or k == len(grid) - 1) and (kf == 0 or kf == len(fine) - 1)
     sel = slice(max(kf - 2, 0), min(kf + 3, len(fine)))
@@ -291,15 +297,20 @@ def profile_position(
     var = var_f[kf] * inflation
     if at_edge or coef[0] <= 0 or var <= 0:
         return fr_f[kf], float(fine[kf]), float(bound_std), True, profile
-    best = fr_f[kf]
+    std = float(np.hypot(np.sqrt(var / coef[0]), systematic))
+    best, solved = fr_f[kf], {}
 
     def energy(m: float) -> float:
-        return _profile_energy(geo, best, np.array([m]), n, n_group)[0][0] / m
+        e_m, fr_m, _ = _profile_energy(geo, best, np.array([m]), n, n_group, step_mm)
+        solved[float(m)] = fr_m[0]
+        return e_m[0] / m
 
     lo_b, hi_b = fine[max(kf - 1, 0)], fine[min(kf + 1, len(fine) - 1)]
-    m_star = float(minimize_scalar(energy, bounds=(lo_b, hi_b), method="bounded", options={"xatol": 1e-3}).x)
-    s_star = _profile_energy(geo, best, np.array([m_star]), n, n_group)[1][0]
-    std = float(np.hypot(np.sqrt(var / coef[0]), systematic))
+    # m* to a hundredth of its own sigma (the interval's where only bounded): finer moves no thickness beyond it.
+    xatol = max(1e-3, 0.01 * min(std, bound_std))
+    m_star = float(minimize_scalar(energy, bounds=(lo_b, hi_b), method="bounded", options={"xatol": xatol}).x)
+    # The bounded search returns a point it evaluated: its front is kept, not solved again.
+    s_star = solved[m_star] if m_star in solved else _profile_energy(geo, best, np.array([m_star]), n, n_group)[1][0]
     if std >= bound_std:
         return s_star, m_star, float(bound_std), True, profile
     return s_star, m_star, std, False, profile
