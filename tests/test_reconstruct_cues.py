@@ -14,7 +14,9 @@ from glassgauge.camera import pixel_rays
 from glassgauge.errors import GlassgaugeError
 from glassgauge.geometry import fit_plane, perpendicular_basis, unit
 from glassgauge.reconstruct import SolverParams, detect_markers, reconstruct
-from test_reconstruct import MAT, SMALL, curved_scene, light_paths, plate_scene, wedge_scene
+from glassgauge.reconstruct.closed_form import plate_closed_form
+from glassgauge.reconstruct.front import FrontConstraints, FrontGeometry, gauss_newton
+from test_reconstruct import MAT, N_GROUP, N_PHASE, SMALL, curved_scene, light_paths, plate_scene, wedge_scene
 
 EXACT = SolverParams(window=1, iterations=30, edge_margin_px=0)
 
@@ -250,3 +252,26 @@ def test_paper_solver_reports_a_wedge_not_determined_and_a_plate_determined():
     plate, _ = light_paths(plate_scene())
     rec_plate = reconstruct(plate, MAT, replace(paper, window=1))
     assert rec_plate.thickness_determined and rec_plate.not_determined_reason == ""
+
+
+# ----------------------------------------------------------------------------- profile solves
+def test_a_held_mode_solve_stops_at_a_small_undamped_step_with_the_same_energy():
+    """With the mean range held (the energy's profile), Gauss-Newton converges quadratically.
+
+    Stopping once an undamped step moves no range by more than 1e-3 mm leaves
+    the energy and the front where the LM's numerical stop (1e-10 of the
+    range) puts them, in fewer iterations.
+    """
+    scene = wedge_scene()
+    lp, _ = light_paths(scene, rng=np.random.default_rng(4), sigma_d=0.3, sigma_b=0.3)
+    cf = plate_closed_form(lp.rays, lp.board1_mm, lp.path_mm, N_PHASE, N_GROUP)
+    geo = FrontGeometry(lp.rays, lp.board1_mm, lp.exit_dir, lp.path_mm, cf, lp.valid).stride(2)
+    true_s = _front_range(scene, geo.rays)
+    cons = FrontConstraints(mode_mask=geo.mask, mode_target_mm=float(np.mean(true_s[geo.mask])), mode_std_mm=1e-3)
+    start = true_s * 1.002
+    ref = gauss_newton(geo, start, N_PHASE, N_GROUP, iterations=20, tol=1e-10, constraints=cons)
+    fast = gauss_newton(geo, start, N_PHASE, N_GROUP, iterations=20, tol=1e-10, constraints=cons, step_mm=1e-3)
+    assert ref.converged and fast.converged
+    assert fast.iterations < ref.iterations
+    assert fast.energy_mm2 == pytest.approx(ref.energy_mm2, rel=1e-9)
+    assert np.nanmax(np.abs(fast.s - ref.s)) < 1e-4
