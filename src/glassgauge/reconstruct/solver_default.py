@@ -212,11 +212,7 @@ def _feasible_means(
 def _profile_energy(
     geo: FrontGeometry, s: F64, targets: F64, n: float, n_group: float, step_mm: float = 0.0,
 ) -> tuple[list[float], list[F64], list[float]]:
-    """Pair energy with the mean range constrained to each target (warm-started from the previous one).
-
-    Each solve also stops once an undamped step moves no range by more than
-    ``step_mm`` (:func:`.front.gauss_newton`; 0: the LM's relative 1e-10 alone).
-    """
+    """Pair energy with the mean range held at each target (warm-started; ``step_mm``: :func:`.gauss_newton`)."""
     energies, fronts, dofs = [], [], []
     cur = s
     for target in targets:
@@ -278,8 +274,7 @@ def profile_position(
         # A single feasible position: the grid's spacing is all that is known of it.
         return s, float(np.nanmean(s[geo.mask])), float(max(hi, 1.0) * 0.01), True, []
     grid = np.linspace(lo, hi, params.profile_steps)
-    # A thousandth of the position tolerance: the energies are exact to far below the profile's noise.
-    step_mm = 0.1 * settle_tol_mm(params)
+    step_mm = 0.1 * settle_tol_mm(params)  # the energy left is of order its square: far below the profile's noise
     energies, fronts, _ = _profile_energy(geo, s, grid, n, n_group, step_mm)
     profile = list(zip(grid.tolist(), fronts, strict=True))
     e_grid = np.asarray(energies)
@@ -309,7 +304,6 @@ def profile_position(
     # m* to a hundredth of its own sigma (the interval's where only bounded): finer moves no thickness beyond it.
     xatol = max(1e-3, 0.01 * min(std, bound_std))
     m_star = float(minimize_scalar(energy, bounds=(lo_b, hi_b), method="bounded", options={"xatol": xatol}).x)
-    # The bounded search returns a point it evaluated: its front is kept, not solved again.
     s_star = solved[m_star] if m_star in solved else _profile_energy(geo, best, np.array([m_star]), n, n_group)[1][0]
     if std >= bound_std:
         return s_star, m_star, float(bound_std), True, profile
