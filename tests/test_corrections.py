@@ -23,6 +23,7 @@ from glassgauge.reconstruct.corrections import (
     fit_difference_plane,
     stage_std_mm,
 )
+from glassgauge.reconstruct.depth_curve import DepthCurve
 from glassgauge.reconstruct.recordings import RecordingPaths
 from glassgauge.reconstruct.stage_readings import DEFAULT_STAGE_TURN_MRAD, reference_planes
 from glassgauge.report.summary import summarize
@@ -132,6 +133,28 @@ def test_a_drift_tilt_between_the_references_is_no_turn_of_the_board():
     assert ck - c1 == pytest.approx(abs(stages[-1] - stages[0]), abs=0.02)
     # The stated stage term holds a real turn of the stage (the data cannot tell it from a drift).
     assert report.stage_sigma_mm > 1e-3 * DEFAULT_STAGE_TURN_MRAD * 100.0
+
+
+def test_the_drift_is_measured_where_the_curve_cancels():
+    """With wiggling and its curve the drift plane is the recordings' offset itself, not that times 1 - w'."""
+    def drift(amp: float) -> float:
+        scene = replace(
+            builtin_scene("plate30"),
+            sensor=SensorSpec(intrinsics=SMALL_CAMERA, supersample=1, lens_blur_sigma_px=0.5),
+            board=BoardPatternSpec(bits_x=6, bits_y=6, phase_steps=4),
+            n_frames=5,
+            sensor_errors=DRIFT,
+        )
+        scene = replace(scene, noise=replace(scene.noise, wiggle_amplitude_mm=amp, wiggle_period_mm=625.0))
+        true = np.arange(400.0, 2200.0, 1.0)
+        wiggle = amp * np.sin(2 * np.pi * true / 625.0)
+        curve = DepthCurve(true + wiggle, wiggle, 0.0, "exact", 7.5) if amp else None
+        _, report = correct_capture(simulate_capture(scene, seed=3), CorrectionParams(depth_curve=curve))
+        return report.drift_at_object_mm["near"]
+
+    # Same noise draw: the exact curve leaves the drift as without wiggling (fitted to the corrected paths,
+    # where the board's w' is about -0.015 to -0.02, it read 0.032 mm high).
+    assert drift(2.0) == pytest.approx(drift(0.0), abs=0.003)
 
 
 def test_stage_readings_missing_is_noted():

@@ -443,6 +443,34 @@ def _sector_jackknife(coef: F64, inliers: Mask, diff: F64, work: RecordingPaths,
     return float(math.sqrt((len(vals) - 1) / len(vals) * float(np.sum((vals - vals.mean()) ** 2))))
 
 
+def _as_measured(curve: DepthCurve | None, path_mm: F64) -> F64:
+    """The path as measured, ``d_m = p + w(d_m)``, from one corrected by the curve (``p = d_m - w(d_m)``)."""
+    if curve is None:
+        return path_mm
+    measured = path_mm
+    for _ in range(3):
+        measured = path_mm + np.nan_to_num(curve.correction_mm(measured))
+    return measured
+
+
+def _reindexed_curve_mm(curve: DepthCurve | None, measured_mm: F64, drift_mm: F64) -> F64:
+    """``w(d_m) - w(d_m - delta)``: the curve read where the recording would have measured without its drift, mm.
+
+    The curve is a function of the path the sweep measured; a recording
+    that drifted by ``delta`` against its reference was corrected with ``w``
+    at the drifted path, ``w' delta`` off (up to 0.02 x 1.7 mm on the
+    realistic preset). The drift plane itself is fitted to the measured
+    paths' difference, where the board is at one distance in both
+    recordings and the curve cancels; fitted to the corrected paths it held
+    ``-w' delta`` at the direct pixels' distances, which vary across the
+    image, and reached the object extrapolated.
+    """
+    if curve is None:
+        return np.zeros(measured_mm.shape)
+    fix = curve.correction_mm(measured_mm) - curve.correction_mm(measured_mm - drift_mm)
+    return np.asarray(np.nan_to_num(fix), dtype=np.float64)
+
+
 def _correct_drift(work: RecordingPaths, params: CorrectionParams, report: CorrectionReport) -> None:
     """Drift / common-mode offset between the object and the reference recording of each position."""
     drift_resid2 = 0.0
@@ -459,7 +487,10 @@ def _correct_drift(work: RecordingPaths, params: CorrectionParams, report: Corre
                 "drift not estimated"
             )
             continue
-        diff = obj_path - ref_path
+        curve = report.depth_curve
+        # Against the paths as measured: a drift is an offset of the measured path, the curve a function of it.
+        raw_obj = _as_measured(curve, obj_path)
+        diff = raw_obj - _as_measured(curve, ref_path)
         coef, cov, inliers, count = fit_difference_plane(diff, direct, work.x_u, work.y_u)
         # The object's region: pixels the object changes (IR ratio far from 1) where both have depth.
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -475,7 +506,8 @@ def _correct_drift(work: RecordingPaths, params: CorrectionParams, report: Corre
         if k == 0:
             drift_resid2 = sig**2 if params.drift else at_obj**2 + sig**2
         if params.drift:
-            work.add_shift(k, "object", -(coef[0] + coef[1] * work.x_u + coef[2] * work.y_u))
+            plane = coef[0] + coef[1] * work.x_u + coef[2] * work.y_u
+            work.add_shift(k, "object", _reindexed_curve_mm(curve, raw_obj, plane) - plane)
     report.applied["drift"] = params.drift and bool(report.drift_plane_mm)
     report.residual_path_mm["drift"] = float(np.sqrt(drift_resid2))
 
