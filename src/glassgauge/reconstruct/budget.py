@@ -161,8 +161,11 @@ def uncertainty_budget(
         "position": c_d * float(paths.sigma_board_floor_mm),
     }
     resid = {} if report is None else dict(report.residual_path_mm)
-    out["drift"] = c_e * resid.get("drift", 0.0)
-    out["depth_curve"] = c_e * _curve_excess_sigma_mm(paths, valid, excess, report, resid.get("depth_curve", 0.0))
+    # Position 1's own errors are read by an applied multipath fit too (CorrectionReport.first_position_gain).
+    gain = 1.0 if report is None else float(report.first_position_gain)
+    out["drift"] = c_e * gain * resid.get("drift", 0.0)
+    curve_mm = _curve_excess_sigma_mm(paths, valid, excess, report, resid.get("depth_curve", 0.0))
+    out["depth_curve"] = c_e * gain * curve_mm
     out["multipath"] = c_e * resid.get("multipath", 0.0)
     out["amplitude"] = c_e * resid.get("amplitude", 0.0)
     # A board-plane offset u tilts V2 by about u sin(alpha) / separation; over the exit distance t it

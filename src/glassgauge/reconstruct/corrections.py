@@ -211,6 +211,13 @@ class CorrectionReport:
         Term -> standard uncertainty of the object path relative to the
         board (mm) that is left after what was corrected (the measured error
         itself where a correction was off).
+    first_position_gain : float
+        Factor on the errors of position 1 alone (its drift fit, the depth
+        curve's error in its excess) in the budget: an applied multipath
+        return reads them in ``m`` as well and adds ``L`` times each, ``L =
+        RMS G(t_1) / mean dG``, with the same sign; ``u(r)`` holds the
+        ``L^2`` part, this the cross term: ``sqrt(1 + 2 L)`` (1 where no
+        return is applied).
     applied : dict
         Which corrections were applied.
     notes : list of str
@@ -232,6 +239,7 @@ class CorrectionReport:
     curve: str = ""
     curve_sigma_mm: float = 0.0
     residual_path_mm: dict[str, float] = field(default_factory=dict)
+    first_position_gain: float = 1.0
     applied: dict[str, bool] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     depth_curve: DepthCurve | None = field(default=None, repr=False)

@@ -163,6 +163,9 @@ class MultipathEstimate:
         position-1 path, mm.
     notes : tuple of str
         What the report should say (a depth curve short of the second returns).
+    lever : float
+        ``RMS G(t_1) / mean dG``: an applied return turns an error of ``m``
+        into ``lever`` times that at position 1.
     """
 
     strength: float
@@ -176,6 +179,7 @@ class MultipathEstimate:
     model: str = "constant"
     misfit_mm: float = 0.0
     notes: tuple[str, ...] = ()
+    lever: float = 0.0
 
     def apply(self, paths: LightPaths) -> LightPaths:
         """Light paths with ``D`` corrected."""
@@ -443,6 +447,7 @@ def estimate_multipath(
         model=model,
         misfit_mm=misfit,
         notes=notes,
+        lever=g_typ / mean_dg,
     )
 
 
@@ -596,4 +601,6 @@ def _fit_into_report(
         return None
     report.residual_path_mm["multipath"] = mp.residual_mm
     report.applied["multipath"] = bool(np.any(mp.correction_mm))
+    # An error of position 1 alone is in m too: the applied return adds lever times it, with the same sign.
+    report.first_position_gain = math.sqrt(1.0 + 2.0 * mp.lever) if mp.strength > 0 else 1.0
     return mp
