@@ -266,7 +266,8 @@ def test_every_solver_setting_has_a_measure_option_with_units_and_a_round_trip()
         marker_floor_mm=0.3, marker_thickness_mm=0.2, rim_px=3, iterations=4, levels=2, tol=1e-8,
         paper_lambda=2e-3, paper_iterations=50,
         index_dispersion=0.02, noise_correlation_px=1.5, outlier_k=5.0, outlier_size_px=7, mount_touch_mm=0.4,
-        hole_margin_px=2, edge_margin_px=1, clip_sigma=2.5, scatter_inflation=False, debias_window=False,
+        hole_margin_px=2, edge_margin_px=1, ring_test_k=3.0, clip_sigma=2.5, scatter_inflation=False,
+        debias_window=False,
     )
     argv = list(base)
     for name in fields:

@@ -12,6 +12,7 @@ from glassgauge.reconstruct.filters import (
     local_plane_fit,
     local_polynomial_fit,
     masked_box_mean,
+    plane_from_neighbours,
     window_chi2,
 )
 
@@ -136,3 +137,20 @@ def test_filters_reject_bad_window_sizes():
         local_polynomial_fit(np.zeros((8, 8)), m, 4)
     with pytest.raises(GlassgaugeError, match="degree"):
         local_polynomial_fit(np.zeros((8, 8)), m, 3, degree=4)
+
+
+def test_plane_from_neighbours_extrapolates_a_plane_into_a_hole_and_needs_three_pixels():
+    uu, vv = _grid((40, 50))
+    plane = 3.0 + 0.2 * uu - 0.7 * vv
+    ref = np.ones(plane.shape, bool)
+    ref[10:20, 10:15] = False  # the plane at these pixels comes from their neighbours only
+    fit, lev = plane_from_neighbours(plane, ref, 9)
+    np.testing.assert_allclose(fit, plane, atol=1e-9)
+    # Inside full windows the centre's variance is one pixel's over the window's 81.
+    assert lev[30, 30] == pytest.approx(1.0 / 81.0)
+    assert lev[15, 12] > lev[30, 30]
+    lone = np.zeros(plane.shape, bool)
+    lone[5, 5] = lone[5, 6] = True
+    assert np.isnan(plane_from_neighbours(plane, lone, 9)[0][5, 5])
+    with pytest.raises(GlassgaugeError, match="odd"):
+        plane_from_neighbours(plane, ref, 4)

@@ -82,6 +82,10 @@ SOLVER_OPTIONS: dict[str, tuple[str, str]] = {
     "edge_margin_px": (
         "--edge-margin-px", "pixels this close to another surface or a step's wall are not measured, pixels (0: off)"
     ),
+    "ring_test_k": (
+        "--ring-test-k",
+        "drop rings around holes and other surfaces whose data are this many standard errors off (count; 0: margins)",
+    ),
     "clip_sigma": (
         "--clip-sigma", "drop pixels whose excess path is this many sigmas off the local plane (count; 0: off)"
     ),

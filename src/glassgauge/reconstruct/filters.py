@@ -34,6 +34,7 @@ __all__ = [
     "edge_regions",
     "local_polynomial_fit",
     "masked_box_mean",
+    "plane_from_neighbours",
     "window_chi2",
 ]
 
@@ -450,6 +451,45 @@ def local_plane_fit(
         mr = m & (lab == r)
         count = np.where(mr, _box_sum(mr.astype(np.float64), size), count)
     return (fit[..., 0] if x.ndim == 2 else fit), row0[..., 0], rss, count
+
+
+def plane_from_neighbours(values: ArrayLike, ref: ArrayLike, size: int) -> tuple[F64, F64]:
+    """Plane fitted to the ``ref`` pixels of each pixel's window, evaluated at the pixel (in ``ref`` or not).
+
+    In the ``size x size`` window of pixel ``i`` the plane ``f ~ b0 + b1 du +
+    b2 dv`` is fitted by least squares to the finite ``ref`` pixels; ``b0`` is
+    its value at ``i``, an extrapolation where ``i`` lies outside ``ref`` (a
+    ring beside a depth hole, tested against the pixels beyond it).
+
+    Returns
+    -------
+    fit : ndarray, shape (H, W)
+        ``b0``; NaN where the window holds fewer than 3 ``ref`` pixels or
+        they are nearly collinear (reciprocal condition number below 1e-8).
+    leverage : ndarray, shape (H, W)
+        ``[(X^T X)^-1]_00``: the variance of ``fit`` in units of one pixel's.
+    """
+    if isinstance(size, bool) or not isinstance(size, int) or size < 3 or size % 2 == 0:
+        raise GlassgaugeError(f"window size: expected an odd integer >= 3, got {size!r}")
+    x = np.asarray(values, dtype=np.float64)
+    m = np.asarray(ref, dtype=bool) & np.isfinite(x)
+    mons = _monomials(1)
+    half = float(size // 2)
+    # Offsets in units of the half width keep the normal matrix well scaled.
+    sums = {
+        (a, b): _window_sum(m.astype(np.float64), _offset_kernel(size, a, b)) / half ** (a + b)
+        for a, b in ((0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2))
+    }
+    xtx = np.stack([np.stack([sums[(a1 + a2, b1 + b2)] for a2, b2 in mons], -1) for a1, b1 in mons], -2)
+    xm = np.where(m, x, 0.0)
+    xty = np.stack([_window_sum(xm, _offset_kernel(size, a, b)) / half ** (a + b) for a, b in mons], -1)
+    ok = sums[(0, 0)] >= 3
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ok &= 1.0 / np.linalg.cond(np.where(ok[..., None, None], xtx, np.eye(3))) > 1e-8
+    safe = np.where(ok[..., None, None], xtx, np.eye(3))
+    inv = np.linalg.inv(safe)
+    fit = np.einsum("...j,...j->...", inv[..., 0, :], xty)
+    return np.where(ok, fit, np.nan), np.where(ok, inv[..., 0, 0], np.nan)
 
 
 def window_chi2(

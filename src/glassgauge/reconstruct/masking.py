@@ -12,10 +12,13 @@ from numpy.typing import NDArray
 from scipy import ndimage
 
 from glassgauge.geometry import F64, Mask
-from glassgauge.reconstruct.filters import local_plane_fit
+from glassgauge.reconstruct.filters import local_plane_fit, plane_from_neighbours
 from glassgauge.reconstruct.result import SolverParams
 
-__all__ = ["clean_mask", "clip_excess", "empty_mask_reason", "region_margin"]
+__all__ = ["clean_mask", "clip_excess", "contaminated_rings", "empty_mask_reason", "region_margin", "wall_rings"]
+
+#: Fewest pixels of a ring for its consistency test; a smaller ring ends the test.
+MIN_RING_PX = 20
 
 
 def _outliers(thickness_mm: F64, mask: Mask, k: float, size: int = 5) -> Mask:
@@ -72,6 +75,78 @@ def clip_excess(
     return keep
 
 
+def contaminated_rings(
+    data: F64, keep: Mask, source: Mask, size: int, k: float, max_rings: int, fallback_rings: int = 0
+) -> tuple[Mask, list[tuple[int, int, float, float]]]:
+    """Rings around ``source`` whose data disagree with the pixels beyond them.
+
+    A mixed pixel's phase is the amplitude-weighted sum of its own return and
+    the light that the lens blur and the pixel footprint bring in from
+    ``source`` (a glare, the board beside the object), and its decoded board
+    point mixes the two board points alike, so its excess path ``E`` and its
+    per-pixel thickness are pulled towards the source's; the share falls off
+    with the distance. Ring ``d`` (chessboard distance ``d`` to ``source``)
+    is tested against the plane ``x_hat`` fitted in each ``size`` window to
+    the kept pixels beyond ring ``d + 1`` (the next ring shares most of ring
+    ``d``'s mixing; :func:`~glassgauge.reconstruct.filters.plane_from_neighbours`):
+    with ``r_j = x_j - x_hat_j`` over the ring's ``n`` pixels, the ring is
+    contaminated when, for any channel of ``data``,
+
+        |median(r)| > k sqrt(pi / 2) 1.4826 MAD(r) / sqrt(n).
+
+    Rings are tested outwards from ``d = 1`` and the test stops at the first
+    consistent ring (the contamination decreases with the distance) or after
+    ``max_rings``. A ring of fewer than :data:`MIN_RING_PX` pixels cannot be
+    tested: it and the rings out to ``fallback_rings`` are dropped (the reach
+    assumed without data) and the test stops.
+
+    Parameters
+    ----------
+    data : ndarray, shape (H, W) or (H, W, C)
+        Smooth per-pixel quantities, mm: ``E`` first (it decides whether a
+        ring can be tested), then e.g. the per-pixel thickness (NaN where it
+        has no root), which a mixed board point moves through the offset.
+
+    Returns
+    -------
+    drop : ndarray of bool, shape (H, W)
+        The pixels of the contaminated rings.
+    rings : list of (d, n, median_mm, se_mm)
+        Each tested ring, its channel of largest ``|median| / se``.
+    """
+    x = data[..., None] if data.ndim == 2 else data
+    dist = ndimage.distance_transform_cdt(~source, metric="chessboard")
+    drop = np.zeros_like(keep)
+    rings: list[tuple[int, int, float, float]] = []
+    for d in range(1, max_rings + 1):
+        ring = keep & (dist == d)
+        worst = (0, 0.0, 0.0, 0.0)
+        for c in range(x.shape[-1]):
+            # The next ring shares most of this one's mixing: the reference starts beyond it.
+            fit, _ = plane_from_neighbours(x[..., c], keep & (dist > d + 1), size)
+            res = (x[..., c] - fit)[ring]
+            res = res[np.isfinite(res)]
+            if res.size < MIN_RING_PX:
+                # The first channel decides whether the ring can be tested; a later one may lack roots.
+                worst = (res.size, 0.0, 0.0, -1.0) if c == 0 else worst
+                if c == 0:
+                    break
+                continue
+            med = float(np.median(res))
+            se = float(np.sqrt(np.pi / 2.0) * 1.4826 * np.median(np.abs(res - med)) / np.sqrt(res.size))
+            t = abs(med) / max(se, 1e-12)
+            if t >= worst[3]:
+                worst = (res.size, med, se, t)
+        if worst[3] < 0:
+            drop |= keep & (dist >= d) & (dist <= fallback_rings)
+            break
+        rings.append((d, worst[0], worst[1], worst[2]))
+        if worst[3] <= k:
+            break
+        drop |= keep & (dist == d)
+    return drop, rings
+
+
 def clean_mask(
     mask: Mask,
     thickness_mm: F64,
@@ -83,13 +158,17 @@ def clean_mask(
 ) -> Mask:
     """Drop pixels whose depth is not a clean measurement of the glass.
 
-    Removes pixels with ``E <= 0`` (glass only lengthens the path), pixels
-    within ``params.hole_margin_px`` of a depth hole (their phase mixes with
-    the hole's saturated return), pixels within ``params.edge_margin_px`` of a
-    pixel that reads another surface (finite depth outside ``measured``: the
-    mount, the board seen beside the object; the lens blur mixes that return
-    in) and, when ``params.window > 1``, outliers of the per-pixel thickness
-    and of the excess path (:func:`_outliers`).
+    Removes pixels with ``E <= 0`` (glass only lengthens the path), the rings
+    around a depth hole (their phase mixes with the glare's return) and
+    around pixels that read another surface (finite depth outside
+    ``measured``: the mount, the board beside the object; the lens blur mixes
+    that return in) whose data disagree with the pixels beyond them
+    (:func:`contaminated_rings`, when ``params.ring_test_k > 0`` and
+    ``params.window > 1``; ``params.hole_margin_px`` and
+    ``params.edge_margin_px`` are the reach where a ring is too small to test,
+    and the fixed reach without the test) and, when ``params.window > 1``,
+    outliers of the per-pixel thickness and of the excess path
+    (:func:`_outliers`).
 
     Parameters
     ----------
@@ -107,14 +186,19 @@ def clean_mask(
     """
     out = mask & (excess_mm > 0)
     square = np.ones((3, 3), bool)
-    if params.hole_margin_px > 0:
-        near = ndimage.binary_dilation(~np.isfinite(path_mm), structure=square, iterations=params.hole_margin_px)
-        out &= ~near
-    if params.edge_margin_px > 0:
-        seen = mask if measured is None else measured
-        other = np.isfinite(path_mm) & ~seen
-        if other.any():
-            out &= ~ndimage.binary_dilation(other, structure=square, iterations=params.edge_margin_px)
+    seen = mask if measured is None else measured
+    # E and the per-pixel thickness: a mixed board point moves the thickness through the offset.
+    data = np.stack([excess_mm, thickness_mm], axis=-1)
+    # The outline first (the board beside the object, the mount), then the depth holes.
+    sources = ((np.isfinite(path_mm) & ~seen, params.edge_margin_px), (~np.isfinite(path_mm), params.hole_margin_px))
+    for source, margin in sources:
+        if not source.any():
+            continue
+        if params.ring_test_k > 0 and params.window > 1:
+            k, size = params.ring_test_k, params.window
+            out &= ~contaminated_rings(data, out, source, size, k, max_rings=size, fallback_rings=margin)[0]
+        elif margin > 0:
+            out &= ~ndimage.binary_dilation(source, structure=square, iterations=margin)
     if params.window > 1:
         # The excess path is tested too: it is finite where the closed form has no root.
         for quantity in (thickness_mm, excess_mm):
@@ -140,13 +224,39 @@ def region_margin(labels: NDArray[np.int64], margin: int) -> Mask:
 
 
 
+def wall_rings(data: F64, keep: Mask, labels: NDArray[np.int64], params: SolverParams) -> Mask:
+    """Pixels beside a step's wall (a boundary between edge-separated regions) whose returns mix across it.
+
+    With ``params.ring_test_k > 0`` each region's rings around the other
+    regions are tested (``data``: ``E`` or ``E`` and ``o``, shape (H, W) or
+    (H, W, C)) against that region's own pixels beyond them
+    (:func:`contaminated_rings`, ``params.edge_margin_px`` where a ring is too
+    small to test); otherwise the pixels within ``params.edge_margin_px`` of
+    the wall (:func:`region_margin`).
+    """
+    if params.ring_test_k <= 0:
+        if params.edge_margin_px <= 0:
+            return np.zeros_like(keep)
+        return region_margin(labels, params.edge_margin_px - 1) & keep
+    drop = np.zeros_like(keep)
+    regions = np.unique(labels[keep & (labels > 0)])
+    if regions.size < 2:
+        return drop
+    size = params.window
+    for r in regions:
+        own, other = keep & (labels == r), (labels > 0) & (labels != r)
+        drop |= contaminated_rings(data, own, other, size, params.ring_test_k, size, params.edge_margin_px)[0]
+    return drop
+
+
 def empty_mask_reason(n_seen: int, cleaned_any: bool, params: SolverParams) -> str:
     """Why no pixel is left to reconstruct: the cleaning's margins took them all, or no pixel has a path."""
     if n_seen > 0 and not cleaned_any:
         return (
             f"reconstruction: the cleaning left none of the {n_seen} pixel(s) seen through the object: each lies "
-            f"within hole_margin_px={params.hole_margin_px} of a depth hole (glare) or "
-            f"edge_margin_px={params.edge_margin_px} of another surface, or fails the outlier tests (an object "
+            f"in a contaminated ring around a depth hole (glare) or another surface (ring test, or within "
+            f"hole_margin_px={params.hole_margin_px} / edge_margin_px={params.edge_margin_px} where the rings are "
+            "too small to test), or fails the outlier tests (an object "
             "only a few pixels across at this resolution: image it larger, or from closer)"
         )
     return (

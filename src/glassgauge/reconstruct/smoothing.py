@@ -19,7 +19,7 @@ from glassgauge.errors import GlassgaugeError
 from glassgauge.geometry import F64, Mask, dot, fit_plane, unit
 from glassgauge.reconstruct.closed_form import plate_closed_form_from_offsets
 from glassgauge.reconstruct.filters import debiased_box_mean, edge_regions, masked_box_mean, window_chi2
-from glassgauge.reconstruct.masking import clean_mask, clip_excess, region_margin
+from glassgauge.reconstruct.masking import clean_mask, clip_excess, wall_rings
 from glassgauge.reconstruct.paths import LightPaths
 from glassgauge.reconstruct.result import ExitName, SolverParams
 
@@ -74,13 +74,15 @@ def _clean(lp: LightPaths, n: float, n_group: float, params: SolverParams) -> tu
     v1, b1 = lp.rays, lp.board1_mm
     p = dot(b1, v1)
     e = lp.path_mm - p
-    raw = plate_closed_form_from_offsets(v1, b1 - p[..., None] * v1, e, n, n_group)
+    offset = b1 - p[..., None] * v1
+    raw = plate_closed_form_from_offsets(v1, offset, e, n, n_group)
     mask = clean_mask(lp.valid.copy(), raw.thickness_mm, e, lp.path_mm, params, measured=lp.valid)
     if params.window > 1:
         labels = edge_regions(raw.thickness_mm, mask, jump=params.edge_jump_mm)
-        if params.edge_margin_px > 0:
-            # A step's wall mixes the returns of both sides into the pixels beside it.
-            mask &= ~region_margin(labels, params.edge_margin_px - 1)
+        # A step's wall mixes the returns of both sides into the pixels beside it.
+        wall = wall_rings(np.stack([e, raw.thickness_mm], axis=-1), mask, labels, params)
+        if wall.any():
+            mask &= ~wall
             labels = np.where(mask, labels, 0)
     else:
         labels = mask.astype(np.int64)
