@@ -113,10 +113,10 @@ def test_wedge1_without_a_cue_is_covered_or_not_determined():
 @pytest.mark.xfail(
     strict=True,
     reason=(
-        "issue 12: lens150 without a cue, coverage 1.000 / - / 0.992 at seeds 3 / 4 / 5 (target >= 0.90; "
-        "s8-lens's ring test, was 0.908 / 0.920 / 0.500 on fa2fdcd): at seed 4 the solver returns no valid "
-        "pixel from the 221 clean ones (a measurement of nothing is not covered); at full resolution "
-        "(1.1 mm/px, 30 frames) the same scene covers 1.000"
+        "issue 12: lens150 without a cue, coverage 0.908 / 0.920 / 0.500 at seeds 3 / 4 / 5 (target >= 0.90; "
+        "measured on fa2fdcd and s8-lens alike): every part beside the glare ranges over its own position "
+        "interval, but a part's shape is off too (its true ranges over the solved ones vary by 2-4 %), which "
+        "the scaled fronts do not reach; at full resolution (1.1 mm/px, 30 frames) the same scene covers 1.000"
     ),
 )
 def test_strong_lens_without_a_cue_uncertainty_covers_its_error():
@@ -127,8 +127,7 @@ def test_strong_lens_without_a_cue_uncertainty_covers_its_error():
 @pytest.mark.xfail(
     strict=True,
     reason=(
-        "issue 12: lens150 without a cue is measured on 0.372 of its 484 through pixels (target >= 0.65; 0.225 "
-        "before s8-lens's ring test): "
+        "issue 12: lens150 without a cue is measured on 0.225 of its 484 through pixels (target >= 0.65): "
         "34 % of the through pixels are holes, 28 % glare (seed 3), and the fill is not trusted on a measured "
         "exit (kept, it measures 0.71 but covers about 0.86; at full resolution 0.74 at 0.81, s6-lens)"
     ),
@@ -228,7 +227,5 @@ def test_part_targets_keep_the_cues_mean_and_the_starts_placement():
 def test_a_lens_the_margins_leave_no_pixel_of_is_refused_with_the_margins_named():
     """When every pixel through the object is within the cleaning's margins, the error says so, not "no path"."""
     capture = _capture("lens150_nomount", seed=3)
-    # The fixed margins (ring test off) take every pixel at this size.
-    fixed = SolverParams(hole_margin_px=12, ring_test_k=0.0)
     with pytest.raises(GlassgaugeError, match=r"the cleaning left none of the \d+ pixel\(s\).*hole_margin_px=12"):
-        measure(capture, MeasureParams(solver=fixed))
+        measure(capture, MeasureParams(solver=SolverParams(hole_margin_px=12)))

@@ -76,7 +76,8 @@ def clip_excess(
 
 
 def contaminated_rings(
-    data: F64, keep: Mask, source: Mask, size: int, k: float, max_rings: int, fallback_rings: int = 0
+    data: F64, keep: Mask, source: Mask, size: int, k: float, max_rings: int, fallback_rings: int = 0,
+    first_ring: int = 1,
 ) -> tuple[Mask, list[tuple[int, int, float, float]]]:
     """Rings around ``source`` whose data disagree with the pixels beyond them.
 
@@ -94,9 +95,9 @@ def contaminated_rings(
 
         |median(r)| > k sqrt(pi / 2) 1.4826 MAD(r) / sqrt(n).
 
-    Rings are tested outwards from ``d = 1`` and the test stops at the first
-    consistent ring (the contamination decreases with the distance) or after
-    ``max_rings``. A ring of fewer than :data:`MIN_RING_PX` pixels cannot be
+    Rings are tested outwards from ``d = first_ring`` and the test stops at
+    the first consistent ring (the contamination decreases with the distance)
+    or after ``max_rings``. A ring of fewer than :data:`MIN_RING_PX` pixels cannot be
     tested: it and the rings out to ``fallback_rings`` are dropped (the reach
     assumed without data) and the test stops.
 
@@ -118,7 +119,7 @@ def contaminated_rings(
     dist = ndimage.distance_transform_cdt(~source, metric="chessboard")
     drop = np.zeros_like(keep)
     rings: list[tuple[int, int, float, float]] = []
-    for d in range(1, max_rings + 1):
+    for d in range(first_ring, max_rings + 1):
         ring = keep & (dist == d)
         worst = (0, 0.0, 0.0, 0.0)
         for c in range(x.shape[-1]):
@@ -158,17 +159,17 @@ def clean_mask(
 ) -> Mask:
     """Drop pixels whose depth is not a clean measurement of the glass.
 
-    Removes pixels with ``E <= 0`` (glass only lengthens the path), the rings
-    around a depth hole (their phase mixes with the glare's return) and
-    around pixels that read another surface (finite depth outside
-    ``measured``: the mount, the board beside the object; the lens blur mixes
-    that return in) whose data disagree with the pixels beyond them
-    (:func:`contaminated_rings`, when ``params.ring_test_k > 0`` and
-    ``params.window > 1``; ``params.hole_margin_px`` and
-    ``params.edge_margin_px`` are the reach where a ring is too small to test,
-    and the fixed reach without the test) and, when ``params.window > 1``,
-    outliers of the per-pixel thickness and of the excess path
-    (:func:`_outliers`).
+    Removes pixels with ``E <= 0`` (glass only lengthens the path), pixels
+    within ``params.hole_margin_px`` of a depth hole (their phase mixes with
+    the glare's return) and within ``params.edge_margin_px`` of a pixel that
+    reads another surface (finite depth outside ``measured``: the mount, the
+    board beside the object; the lens blur mixes that return in); both
+    margins also keep the solver's windows cut by the mask off the edge,
+    where they err on clean data. Beyond the edge margin, the rings whose
+    data still disagree with the pixels beyond them (:func:`contaminated_rings`,
+    when ``params.ring_test_k > 0`` and ``params.window > 1``) and, when
+    ``params.window > 1``, outliers of the per-pixel thickness and of the
+    excess path (:func:`_outliers`).
 
     Parameters
     ----------
@@ -189,16 +190,17 @@ def clean_mask(
     seen = mask if measured is None else measured
     # E and the per-pixel thickness: a mixed board point moves the thickness through the offset.
     data = np.stack([excess_mm, thickness_mm], axis=-1)
-    # The outline first (the board beside the object, the mount), then the depth holes.
-    sources = ((np.isfinite(path_mm) & ~seen, params.edge_margin_px), (~np.isfinite(path_mm), params.hole_margin_px))
-    for source, margin in sources:
-        if not source.any():
-            continue
-        if params.ring_test_k > 0 and params.window > 1:
-            k, size = params.ring_test_k, params.window
-            out &= ~contaminated_rings(data, out, source, size, k, max_rings=size, fallback_rings=margin)[0]
-        elif margin > 0:
-            out &= ~ndimage.binary_dilation(source, structure=square, iterations=margin)
+    other = np.isfinite(path_mm) & ~seen
+    margin = params.edge_margin_px
+    if other.any() and margin > 0:
+        out &= ~ndimage.binary_dilation(other, structure=square, iterations=margin)
+    if other.any() and params.ring_test_k > 0 and params.window > 1:
+        # Beyond the margin (which also keeps the solver's cut windows off the outline) the data decide.
+        k, size = params.ring_test_k, params.window
+        out &= ~contaminated_rings(data, out, other, size, k, max_rings=size + margin, first_ring=margin + 1)[0]
+    if params.hole_margin_px > 0:
+        # Not tested: beside a glare the solver's cut windows err on clean data (lens150, -0.6 mm, coverage 0.65).
+        out &= ~ndimage.binary_dilation(~np.isfinite(path_mm), structure=square, iterations=params.hole_margin_px)
     if params.window > 1:
         # The excess path is tested too: it is finite where the closed form has no root.
         for quantity in (thickness_mm, excess_mm):
@@ -227,25 +229,21 @@ def region_margin(labels: NDArray[np.int64], margin: int) -> Mask:
 def wall_rings(data: F64, keep: Mask, labels: NDArray[np.int64], params: SolverParams) -> Mask:
     """Pixels beside a step's wall (a boundary between edge-separated regions) whose returns mix across it.
 
-    With ``params.ring_test_k > 0`` each region's rings around the other
-    regions are tested (``data``: ``E`` or ``E`` and ``o``, shape (H, W) or
-    (H, W, C)) against that region's own pixels beyond them
-    (:func:`contaminated_rings`, ``params.edge_margin_px`` where a ring is too
-    small to test); otherwise the pixels within ``params.edge_margin_px`` of
-    the wall (:func:`region_margin`).
+    The pixels within ``params.edge_margin_px`` of the wall
+    (:func:`region_margin`) and, with ``params.ring_test_k > 0``, each
+    region's rings beyond them whose data (``E``, or ``E`` and the per-pixel
+    thickness: shape (H, W) or (H, W, C)) disagree with that region's own
+    pixels farther out (:func:`contaminated_rings`).
     """
-    if params.ring_test_k <= 0:
-        if params.edge_margin_px <= 0:
-            return np.zeros_like(keep)
-        return region_margin(labels, params.edge_margin_px - 1) & keep
-    drop = np.zeros_like(keep)
-    regions = np.unique(labels[keep & (labels > 0)])
-    if regions.size < 2:
+    margin = params.edge_margin_px
+    drop = region_margin(labels, margin - 1) & keep if margin > 0 else np.zeros_like(keep)
+    regions = np.unique(labels[keep & ~drop & (labels > 0)])
+    if params.ring_test_k <= 0 or regions.size < 2:
         return drop
-    size = params.window
+    size, k = params.window, params.ring_test_k
     for r in regions:
-        own, other = keep & (labels == r), (labels > 0) & (labels != r)
-        drop |= contaminated_rings(data, own, other, size, params.ring_test_k, size, params.edge_margin_px)[0]
+        own, other = keep & ~drop & (labels == r), (labels > 0) & (labels != r)
+        drop |= contaminated_rings(data, own, other, size, k, max_rings=size + margin, first_ring=margin + 1)[0]
     return drop
 
 
@@ -254,9 +252,9 @@ def empty_mask_reason(n_seen: int, cleaned_any: bool, params: SolverParams) -> s
     if n_seen > 0 and not cleaned_any:
         return (
             f"reconstruction: the cleaning left none of the {n_seen} pixel(s) seen through the object: each lies "
-            f"in a contaminated ring around a depth hole (glare) or another surface (ring test, or within "
-            f"hole_margin_px={params.hole_margin_px} / edge_margin_px={params.edge_margin_px} where the rings are "
-            "too small to test), or fails the outlier tests (an object "
+            f"within hole_margin_px={params.hole_margin_px} of a depth hole (glare) or "
+            f"edge_margin_px={params.edge_margin_px} of another surface, in a ring beyond whose data disagree "
+            "(ring test), or fails the outlier tests (an object "
             "only a few pixels across at this resolution: image it larger, or from closer)"
         )
     return (

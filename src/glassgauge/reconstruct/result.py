@@ -119,15 +119,14 @@ class SolverParams:
         Width of the median window of the outlier test, pixels (odd).
     hole_margin_px : int
         Pixels this close to a depth hole (NaN ``D``) are not measured: their
-        phase mixes with the hole's saturated specular return. 0 disables.
-        With ``ring_test_k > 0`` only where the rings are too small to test.
+        phase mixes with the hole's saturated specular return, and the
+        solver's windows cut by the hole err on a curved lens. 0 disables.
     edge_margin_px : int
         Pixels this close to a pixel that reads another surface (finite depth
         outside ``LightPaths.valid``: mount, board beside the object) or to a
         boundary between edge-separated regions (a step's wall) are not
         measured: the lens blur mixes the other return into them. 0 disables.
-        With ``ring_test_k > 0`` the outline's reach is tested instead, this
-        one only where its rings are too small to test (a step's wall keeps it).
+        With ``ring_test_k > 0`` the rings beyond it are tested too.
     clip_sigma : float
         Pixels whose excess path ``E`` lies more than ``clip_sigma`` standard
         deviations (their own depth and board noise) from the plane fitted to
@@ -135,14 +134,14 @@ class SolverParams:
         returns that the 5 x 5 outlier test misses); 0 disables. Only when
         ``window > 1``.
     ring_test_k : float
-        Rings of pixels around a depth hole or another surface (1 px bins of
-        the distance) whose excess path departs from the plane of the pixels
-        beyond them by more than ``ring_test_k`` standard errors of the ring's
+        Rings of pixels beyond ``edge_margin_px`` of another surface or a
+        step's wall (1 px bins of the distance) whose excess path or
+        per-pixel thickness departs from the plane of the pixels beyond the
+        next ring by more than ``ring_test_k`` standard errors of the ring's
         median are dropped, outwards until the first consistent ring
         (:func:`~glassgauge.reconstruct.masking.contaminated_rings`: mixed
-        returns); ``hole_margin_px`` and ``edge_margin_px`` are then the reach
-        assumed where a ring is too small to test. 0 disables the test (fixed
-        margins). Only when ``window > 1``.
+        returns that reach farther than the margin). 0 disables. Only when
+        ``window > 1``.
     scatter_inflation : bool
         Scale the depth term of the uncertainty by the reduced chi-square of
         ``E`` about its local plane when it exceeds 1 (Birge ratio: errors the
