@@ -69,7 +69,7 @@ def test_a_step_wall_is_tested_from_each_side_with_its_own_pixels():
     e[:, 40] -= 0.5
     keep = np.ones(e.shape, bool)
     # Without a margin the test alone finds the mixed columns.
-    drop = wall_rings(e, keep, labels, SolverParams(edge_margin_px=0))
+    drop = wall_rings(e, keep, labels, SolverParams(edge_margin_px=0, ring_test_k=4.0))
     assert drop[:, 39:41].all() and not drop[:, :39].any() and not drop[:, 41:].any()
     fixed = wall_rings(e, keep, labels, SolverParams(ring_test_k=0.0, edge_margin_px=2))
     assert fixed[:, 38:42].all() and not fixed[:, :38].any()

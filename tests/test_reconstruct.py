@@ -338,7 +338,7 @@ def _contaminated_plate(rng, ring_bias_mm=0.0, outlier_fraction=0.0):
 
 
 def test_mixed_ring_next_to_the_mount_is_not_measured():
-    # Untested, the ring biases every window that reaches it (coverage 0.76 before); the ring test finds it.
+    # Without the edge margin the ring biases every window that reaches it (coverage 0.76 before).
     cov, _, rec = _pooled_coverage(lambda rng: _contaminated_plate(rng, ring_bias_mm=0.3))
     assert 0.93 < cov < 0.975
     lp, _ = _contaminated_plate(np.random.default_rng(0), ring_bias_mm=0.3)
@@ -346,7 +346,7 @@ def test_mixed_ring_next_to_the_mount_is_not_measured():
     ring = ndimage.binary_dilation(lp.mount, iterations=2) & ~lp.mount
     assert not rec.valid[ring].any()
     cov_off, _, _ = _pooled_coverage(
-        lambda rng: _contaminated_plate(rng, ring_bias_mm=0.3), SolverParams(ring_test_k=0.0, edge_margin_px=0)
+        lambda rng: _contaminated_plate(rng, ring_bias_mm=0.3), SolverParams(edge_margin_px=0)
     )
     assert cov_off < cov - 0.05
 

@@ -140,8 +140,10 @@ class SolverParams:
         next ring by more than ``ring_test_k`` standard errors of the ring's
         median are dropped, outwards until the first consistent ring
         (:func:`~glassgauge.reconstruct.masking.contaminated_rings`: mixed
-        returns that reach farther than the margin). 0 disables. Only when
-        ``window > 1``.
+        returns that reach farther than the margin). 0 (the default)
+        disables: where the data's curvature over two pixels exceeds a ring's
+        noise (a strong lens at 5 mm/px) the plane's extrapolation fails clean
+        rings (k = 4 kept 0.23 of such a lens). Only when ``window > 1``.
     scatter_inflation : bool
         Scale the depth term of the uncertainty by the reduced chi-square of
         ``E`` about its local plane when it exceeds 1 (Birge ratio: errors the
@@ -178,7 +180,7 @@ class SolverParams:
     hole_margin_px: int = 3
     edge_margin_px: int = 2
     clip_sigma: float = 3.0
-    ring_test_k: float = 4.0
+    ring_test_k: float = 0.0
     scatter_inflation: bool = True
     debias_window: bool = True
 
