@@ -113,14 +113,15 @@ def test_wedge1_without_a_cue_is_covered_or_not_determined():
 @pytest.mark.xfail(
     strict=True,
     reason=(
-        "issue 12: lens150 without a cue, coverage 0.908 / 0.920 / 0.755 at seeds 3 / 4 / 5 (target >= 0.90; "
-        "s7-lens, was 0.890 / 0.851 / 0.717): every part beside the glare now ranges over its own position "
+        "issue 12: lens150 without a cue, coverage 0.908 / 0.920 / 0.500 at seeds 3 / 4 / 5 (target >= 0.90; "
+        "measured on fa2fdcd and s8-lens alike): every part beside the glare ranges over its own position "
         "interval, but a part's shape is off too (its true ranges over the solved ones vary by 2-4 %), which "
-        "the scaled fronts do not reach; at full resolution (1.1 mm/px, 30 frames) the same scene covers 0.976"
+        "the scaled fronts do not reach; at full resolution (1.1 mm/px, 30 frames) the same scene covers 1.000"
     ),
 )
 def test_strong_lens_without_a_cue_uncertainty_covers_its_error():
-    assert min(scored("lens150_nomount", seed).coverage for seed in (3, 4, 5)) >= 0.90
+    # A seed with no measured pixel has coverage NaN, which min() would skip.
+    assert all(scored("lens150_nomount", seed).coverage >= 0.90 for seed in (3, 4, 5))
 
 
 @pytest.mark.xfail(
