@@ -153,8 +153,13 @@ def _parallel_shift(
     for _ in range(3):
         coef = np.linalg.lstsq(design[keep], y[keep], rcond=None)[0]
         res = y - design @ coef
-        scale = 1.4826 * float(np.median(np.abs(res[keep] - np.median(res[keep])))) + 1e-9
-        keep = np.abs(res) <= 3.0 * scale
+        centre = float(np.median(res[keep]))
+        # A floor of 1 um: noise-free data fit exactly and must keep their pixels.
+        scale = max(1.4826 * float(np.median(np.abs(res[keep] - centre))), 1e-3)
+        inside = np.abs(res - centre) <= 3.0 * scale
+        if inside.sum() < 100:
+            break
+        keep = inside
     return np.asarray(coef[0] + coef[1] * work.x_u + coef[2] * work.y_u, dtype=np.float64)
 
 
