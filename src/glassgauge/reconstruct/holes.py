@@ -4,10 +4,13 @@ A pixel of board position 1's object depth is a hole when its depth is
 invalid (0, NaN, outside ``sensor.valid_range_mm``:
 :func:`glassgauge.patching.detect_holes`) or when a specular reflection off
 the glass adds to its return (:func:`glassgauge.patching.detect_specular`,
-noise-aware, on the white/black or inverse board frames), grown by the rings
-around it whose depth is still pulled by the glare's light below the noise of
-one pixel (:func:`glare_rings`; :data:`SPECULAR_DILATE_PX_AT_512` where the
-rings are too small to test). :func:`find_holes` is the
+noise-aware, on the white/black or inverse board frames), grown by
+:data:`SPECULAR_DILATE_PX_AT_512` and beyond that by the rings whose depth is
+still pulled by the glare's light (:func:`glare_rings`). The fixed growth is
+a floor: the fill reads the ring beside a hole, and the ring test missed
+real contamination there (lens150_nomount: ring 1 off by -0.39 mm of path at
+t 2.9; full-resolution realistic plate30, seed 5: no ring grown and a
+0.46 mm error over a filled glare). :func:`find_holes` is the
 stage, :func:`glare_mask` splits its result by cause for the report, and
 :func:`white_ir` gives the white board frame the guided fills use.
 """
@@ -18,6 +21,7 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy import ndimage
 
 from glassgauge.capture import CaptureSet
 from glassgauge.patching import detect_holes, detect_specular
@@ -101,5 +105,8 @@ def find_holes(capture: CaptureSet, depth_z_mm: F64) -> Mask:
         )
         if glare.any():
             dilate = max(1, round(SPECULAR_DILATE_PX_AT_512 * sensor.intrinsics.width / 512))
-            holes |= glare | glare_rings(capture, depth_z_mm, holes | glare, glare, dilate)
+            # The fixed growth is a floor: the fill reads the ring beside a hole, and the test missed a
+            # 0.4 mm contamination there (t 2.9 on lens150_nomount; realistic plate30 seed 5: 0.46 mm fills).
+            floor = ndimage.binary_dilation(glare, structure=np.ones((3, 3), bool), iterations=dilate)
+            holes |= floor | glare_rings(capture, depth_z_mm, holes | glare, glare, dilate)
     return holes
