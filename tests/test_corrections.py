@@ -37,7 +37,7 @@ IDEAL = SensorErrors()
 
 
 @cache
-def small_capture(errors: SensorErrors = IDEAL) -> CaptureSet:
+def small_capture(errors: SensorErrors = IDEAL, wiggle_mm: float = 0.0) -> CaptureSet:
     scene = replace(
         builtin_scene("plate30"),
         sensor=SensorSpec(intrinsics=SMALL_CAMERA, supersample=1, lens_blur_sigma_px=0.5),
@@ -45,6 +45,8 @@ def small_capture(errors: SensorErrors = IDEAL) -> CaptureSet:
         n_frames=5,
         sensor_errors=errors,
     )
+    if wiggle_mm:
+        scene = replace(scene, noise=replace(scene.noise, wiggle_amplitude_mm=wiggle_mm, wiggle_period_mm=625.0))
     return simulate_capture(scene, seed=3)
 
 
@@ -138,18 +140,10 @@ def test_a_drift_tilt_between_the_references_is_no_turn_of_the_board():
 def test_the_drift_is_measured_where_the_curve_cancels():
     """With wiggling and its curve the drift plane is the recordings' offset itself, not that times 1 - w'."""
     def drift(amp: float) -> float:
-        scene = replace(
-            builtin_scene("plate30"),
-            sensor=SensorSpec(intrinsics=SMALL_CAMERA, supersample=1, lens_blur_sigma_px=0.5),
-            board=BoardPatternSpec(bits_x=6, bits_y=6, phase_steps=4),
-            n_frames=5,
-            sensor_errors=DRIFT,
-        )
-        scene = replace(scene, noise=replace(scene.noise, wiggle_amplitude_mm=amp, wiggle_period_mm=625.0))
         true = np.arange(400.0, 2200.0, 1.0)
         wiggle = amp * np.sin(2 * np.pi * true / 625.0)
         curve = DepthCurve(true + wiggle, wiggle, 0.0, "exact", 7.5) if amp else None
-        _, report = correct_capture(simulate_capture(scene, seed=3), CorrectionParams(depth_curve=curve))
+        _, report = correct_capture(small_capture(DRIFT, amp), CorrectionParams(depth_curve=curve))
         return report.drift_at_object_mm["near"]
 
     # Same noise draw: the exact curve leaves the drift as without wiggling (fitted to the corrected paths,
