@@ -49,7 +49,8 @@ from glassgauge.camera import ray_norm_factor
 from glassgauge.capture import CaptureSet, Condition, depth_to_path_mm
 from glassgauge.errors import GlassgaugeError
 from glassgauge.reconstruct.depth_curve import DepthCurve, read_depth_curve
-from glassgauge.reconstruct.recordings import RecordingPaths, shift_condition
+from glassgauge.reconstruct.multipath_model import curve_wiggle_mm
+from glassgauge.reconstruct.recordings import RecordingPaths, fit_difference_plane, shift_condition
 from glassgauge.reconstruct.stage_readings import (
     DEFAULT_STAGE_STD_MM,
     check_stage_std_mm,
@@ -284,46 +285,6 @@ def direct_board_mask(
     return np.asarray(ok, dtype=bool)
 
 
-def fit_difference_plane(
-    diff_mm: F64, mask: Mask, x_u: F64, y_u: F64, *, n_iter: int = 6, clip: float = 3.5
-) -> tuple[F64, F64, Mask, int]:
-    """Robust plane ``diff = c0 + c1 x_u + c2 y_u`` over ``mask``.
-
-    Starts from the median and iterates least squares, each time keeping the
-    pixels within ``clip`` robust sigmas (1.4826 MAD) of the plane.
-
-    Returns
-    -------
-    coef : ndarray, shape (3,)
-        ``(c0, c1, c2)``, mm.
-    cov : ndarray, shape (3, 3)
-        Covariance of ``coef`` (residual variance times ``(A^T A)^-1``).
-    inliers : ndarray of bool, shape (H, W)
-        Pixels of the final fit.
-    count : int
-        Number of inliers.
-    """
-    sel = mask & np.isfinite(diff_mm)
-    if sel.sum() < 3:
-        raise GlassgaugeError("fit_difference_plane: fewer than 3 usable pixels")
-    inl = sel.copy()
-    coef = np.array([float(np.median(diff_mm[sel])), 0.0, 0.0])
-    for _ in range(n_iter):
-        model = coef[0] + coef[1] * x_u + coef[2] * y_u
-        r = diff_mm - model
-        scale = 1.4826 * float(np.median(np.abs(r[sel] - np.median(r[sel])))) + 1e-6
-        inl = sel & (np.abs(r) <= clip * scale)
-        if inl.sum() < 3:
-            break
-        a = np.stack([np.ones(int(inl.sum())), x_u[inl], y_u[inl]], axis=1)
-        coef = np.linalg.lstsq(a, diff_mm[inl], rcond=None)[0]
-    a = np.stack([np.ones(int(inl.sum())), x_u[inl], y_u[inl]], axis=1)
-    res = diff_mm[inl] - a @ coef
-    dof = max(int(inl.sum()) - 3, 1)
-    cov = float(res @ res) / dof * np.linalg.pinv(a.T @ a)
-    return np.asarray(coef, dtype=np.float64), np.asarray(cov, dtype=np.float64), inl, int(inl.sum())
-
-
 def _amplitude_slope(work: RecordingPaths, k: int) -> tuple[float, float] | None:
     """Slope ``k`` of the offset ``k ln(a_ref / a)`` from a reference's dark-pattern depth, and its sigma, mm."""
     names = work.capture.board.pattern_names()
@@ -452,13 +413,8 @@ def _sector_jackknife(coef: F64, inliers: Mask, diff: F64, work: RecordingPaths,
 
 
 def _as_measured(curve: DepthCurve | None, path_mm: F64) -> F64:
-    """The path as measured, ``d_m = p + w(d_m)``, from one corrected by the curve (``p = d_m - w(d_m)``)."""
-    if curve is None:
-        return path_mm
-    measured = path_mm
-    for _ in range(3):
-        measured = path_mm + np.nan_to_num(curve.correction_mm(measured))
-    return measured
+    """The path as measured, ``d_m = p + W(p)``, from one corrected by the curve (``p = d_m - w(d_m)``)."""
+    return path_mm if curve is None else path_mm + np.nan_to_num(curve_wiggle_mm(curve, path_mm))
 
 
 def _reindexed_curve_mm(curve: DepthCurve | None, measured_mm: F64, drift_mm: F64) -> F64:

@@ -67,7 +67,7 @@ def _frame_mean_sigma(depth_mm: ArrayLike) -> tuple[F64, F64]:
     return mean, np.sqrt(var)
 
 
-def glare_rings(capture: CaptureSet, depth_z_mm: F64, holes: Mask, glare: Mask, fallback_px: int) -> Mask:
+def glare_rings(capture: CaptureSet, depth_z_mm: F64, holes: Mask, glare: Mask) -> Mask:
     """Rings around a glare whose depth is still pulled towards the glass surface by its light.
 
     The glass's depth excess over the reference recording,
@@ -75,8 +75,9 @@ def glare_rings(capture: CaptureSet, depth_z_mm: F64, holes: Mask, glare: Mask, 
     the glass), is tested ring by ring outwards from the glare on the pixels
     seen through the glass (``q > 5`` standard errors):
     :func:`~glassgauge.reconstruct.masking.contaminated_rings` with a window of
-    :data:`RING_WINDOW_PX_AT_512` and :data:`RING_TEST_K`, ``fallback_px``
-    rings where a ring is too small to test.
+    :data:`RING_WINDOW_PX_AT_512` and :data:`RING_TEST_K`; where a ring is too
+    small to test nothing more is grown (:func:`find_holes` grows the glare by
+    :data:`SPECULAR_DILATE_PX_AT_512` in any case).
     """
     z_ref, s_ref = _frame_mean_sigma(capture.positions[0].reference.depth_mm)
     _, s_obj = _frame_mean_sigma(capture.positions[0].object.depth_mm)
@@ -85,7 +86,7 @@ def glare_rings(capture: CaptureSet, depth_z_mm: F64, holes: Mask, glare: Mask, 
         keep = np.isfinite(q) & ~holes & (q > 5.0 * np.hypot(s_ref, s_obj))
     width = capture.sensor.intrinsics.width
     size = max(3, 2 * round(RING_WINDOW_PX_AT_512 * width / 512 / 2) + 1)
-    return contaminated_rings(q, keep, glare, size, RING_TEST_K, max_rings=size, fallback_rings=fallback_px)[0]
+    return contaminated_rings(q, keep, glare, size, RING_TEST_K, max_rings=size)[0]
 
 
 def find_holes(capture: CaptureSet, depth_z_mm: F64) -> Mask:
@@ -108,5 +109,5 @@ def find_holes(capture: CaptureSet, depth_z_mm: F64) -> Mask:
             # The fixed growth is a floor: the fill reads the ring beside a hole, and the test missed a
             # 0.4 mm contamination there (t 2.9 on lens150_nomount; realistic plate30 seed 5: 0.46 mm fills).
             floor = ndimage.binary_dilation(glare, structure=np.ones((3, 3), bool), iterations=dilate)
-            holes |= floor | glare_rings(capture, depth_z_mm, holes | glare, glare, dilate)
+            holes |= floor | glare_rings(capture, depth_z_mm, holes | glare, glare)
     return holes

@@ -19,7 +19,9 @@ from glassgauge.capture import BoardPosition, CaptureSet, Condition, depth_to_pa
 from glassgauge.errors import GlassgaugeError
 from glassgauge.reconstruct.depth import prepare_depth
 
-__all__ = ["RecordingPaths", "shift_condition", "white_image"]
+__all__ = ["RecordingPaths", "fit_difference_plane", "shift_condition", "white_image"]
+
+Mask = NDArray[np.bool_]
 
 F64 = NDArray[np.float64]
 F32 = NDArray[np.float32]
@@ -115,3 +117,43 @@ def shift_condition(cond: Condition, delta_path_mm: F64, to_depth: F64, dark_del
             raise GlassgaugeError("internal: a per-frame shift needs its own shift of the dark-pattern frames")
         dark = _shift_stack(dark, dd, to_depth)
     return replace(cond, depth_mm=_shift_stack(cond.depth_mm, delta_path_mm, to_depth), depth_dark_mm=dark)
+
+
+def fit_difference_plane(
+    diff_mm: F64, mask: Mask, x_u: F64, y_u: F64, *, n_iter: int = 6, clip: float = 3.5
+) -> tuple[F64, F64, Mask, int]:
+    """Robust plane ``diff = c0 + c1 x_u + c2 y_u`` over ``mask``.
+
+    Starts from the median and iterates least squares, each time keeping the
+    pixels within ``clip`` robust sigmas (1.4826 MAD) of the plane.
+
+    Returns
+    -------
+    coef : ndarray, shape (3,)
+        ``(c0, c1, c2)``, mm.
+    cov : ndarray, shape (3, 3)
+        Covariance of ``coef`` (residual variance times ``(A^T A)^-1``).
+    inliers : ndarray of bool, shape (H, W)
+        Pixels of the final fit.
+    count : int
+        Number of inliers.
+    """
+    sel = mask & np.isfinite(diff_mm)
+    if sel.sum() < 3:
+        raise GlassgaugeError("fit_difference_plane: fewer than 3 usable pixels")
+    inl = sel.copy()
+    coef = np.array([float(np.median(diff_mm[sel])), 0.0, 0.0])
+    for _ in range(n_iter):
+        model = coef[0] + coef[1] * x_u + coef[2] * y_u
+        r = diff_mm - model
+        scale = 1.4826 * float(np.median(np.abs(r[sel] - np.median(r[sel])))) + 1e-6
+        inl = sel & (np.abs(r) <= clip * scale)
+        if inl.sum() < 3:
+            break
+        a = np.stack([np.ones(int(inl.sum())), x_u[inl], y_u[inl]], axis=1)
+        coef = np.linalg.lstsq(a, diff_mm[inl], rcond=None)[0]
+    a = np.stack([np.ones(int(inl.sum())), x_u[inl], y_u[inl]], axis=1)
+    res = diff_mm[inl] - a @ coef
+    dof = max(int(inl.sum()) - 3, 1)
+    cov = float(res @ res) / dof * np.linalg.pinv(a.T @ a)
+    return np.asarray(coef, dtype=np.float64), np.asarray(cov, dtype=np.float64), inl, int(inl.sum())

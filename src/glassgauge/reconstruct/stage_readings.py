@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 
 from glassgauge.capture import CaptureSet
 from glassgauge.patterns.board import fit_plane_robust
-from glassgauge.reconstruct.recordings import RecordingPaths
+from glassgauge.reconstruct.recordings import RecordingPaths, fit_difference_plane
 from glassgauge.validation import number_in_range
 
 if TYPE_CHECKING:
@@ -137,7 +137,8 @@ def _parallel_shift(
     image), so the shift is fitted along the rays, in least squares over the
     board's pixels: within ``window_mm`` of the ``measured`` plane ``(n, c)``
     (what lies beside the board stays out), then within 3 robust sigmas of
-    the fit. On a plane ``d* = c / (n . V)``, for a small turn and offset the
+    the fit (:func:`~glassgauge.reconstruct.recordings.fit_difference_plane`,
+    the drift's plane fit). On a plane ``d* = c / (n . V)``, for a small turn and offset the
     field is linear in the image coordinates to well below the noise.
     """
     path = work.mean(k, "reference")
@@ -147,19 +148,7 @@ def _parallel_shift(
     ok = np.isfinite(need) & on_board
     if ok.sum() < 100:
         return np.zeros(path.shape)
-    design = np.stack([np.ones(int(ok.sum())), work.x_u[ok], work.y_u[ok]], axis=1)
-    y = need[ok]
-    keep = np.ones(y.size, dtype=bool)
-    for _ in range(3):
-        coef = np.linalg.lstsq(design[keep], y[keep], rcond=None)[0]
-        res = y - design @ coef
-        centre = float(np.median(res[keep]))
-        # A floor of 1 um: noise-free data fit exactly and must keep their pixels.
-        scale = max(1.4826 * float(np.median(np.abs(res[keep] - centre))), 1e-3)
-        inside = np.abs(res - centre) <= 3.0 * scale
-        if inside.sum() < 100:
-            break
-        keep = inside
+    coef = fit_difference_plane(need, ok, work.x_u, work.y_u, clip=3.0)[0]
     return np.asarray(coef[0] + coef[1] * work.x_u + coef[2] * work.y_u, dtype=np.float64)
 
 
